@@ -1,0 +1,5 @@
+"""The harvest simulator: scenarios, procedural plants, scenes, rendering, episodes, CLI."""
+
+from sim.gl import configure_backend
+
+configure_backend()

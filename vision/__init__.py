@@ -1,0 +1,8 @@
+"""Camera rigs, calibration, segmentation, matching, triangulation and localisation pipelines.
+
+Knows nothing of MuJoCo: it takes images and a camera rig.
+"""
+
+from vision.errors import VisionError
+
+__all__ = ["VisionError"]
