@@ -1,0 +1,1 @@
+"""Procedural plants: pure functions of (PlantConfig, numpy Generator) returning a PlantSpec."""

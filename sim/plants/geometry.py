@@ -1,0 +1,121 @@
+"""Small geometric and colour helpers shared by the plant generators."""
+
+from __future__ import annotations
+
+import colorsys
+import itertools
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from sim.plants.spec import GeomRole, GeomSpec, as_tuple, rgba4, vec3
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    """v / |v|."""
+    v = np.asarray(v, dtype=float)
+    return v / np.linalg.norm(v)
+
+
+def quat_wxyz(rot: Rotation) -> tuple[float, float, float, float]:
+    """A scipy rotation as an MJCF quaternion (w, x, y, z)."""
+    x, y, z, w = rot.as_quat()
+    return (float(w), float(x), float(y), float(z))
+
+
+def frame_from_axes(x_axis: np.ndarray, z_hint: np.ndarray) -> Rotation:
+    """The rotation whose x axis is `x_axis` and whose z axis is nearest to `z_hint`."""
+    x = unit(x_axis)
+    z = np.asarray(z_hint, dtype=float) - np.dot(z_hint, x) * x
+    if np.linalg.norm(z) < 1e-9:
+        z = np.cross(x, [0.0, 1.0, 0.0]) if abs(x[1]) < 0.9 else np.cross(x, [1.0, 0.0, 0.0])
+    z = unit(z)
+    y = np.cross(z, x)
+    return Rotation.from_matrix(np.column_stack([x, y, z]))
+
+
+def rotation_z_to(v: np.ndarray) -> Rotation:
+    """The shortest rotation taking +z onto direction v."""
+    v = unit(v)
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(z, v)
+    s = np.linalg.norm(axis)
+    if s < 1e-12:
+        return Rotation.identity() if v[2] > 0 else Rotation.from_rotvec([np.pi, 0.0, 0.0])
+    return Rotation.from_rotvec(axis / s * np.arctan2(s, float(np.dot(z, v))))
+
+
+def hsv_rgba(
+    h_deg: float, s: float, v: float, alpha: float = 1.0
+) -> tuple[float, float, float, float]:
+    """An RGBA tuple from hue [deg], saturation and value in [0, 1]."""
+    r, g, b = colorsys.hsv_to_rgb(
+        (h_deg % 360.0) / 360.0, float(np.clip(s, 0, 1)), float(np.clip(v, 0, 1))
+    )
+    return (r, g, b, alpha)
+
+
+def capsule(
+    a: np.ndarray, b: np.ndarray, radius: float, role: GeomRole, rgba: tuple[float, ...]
+) -> GeomSpec:
+    """A capsule from a to b."""
+    return GeomSpec(
+        type="capsule",
+        role=role,
+        rgba=rgba4(rgba),
+        size=(float(radius),),
+        fromto=as_tuple(np.concatenate([a, b]), 6),
+    )
+
+
+def leaf(
+    centre: np.ndarray,
+    along: np.ndarray,
+    normal: np.ndarray,
+    half_length: float,
+    half_width: float,
+    rgba: tuple[float, ...],
+    thickness: float = 0.0008,
+) -> GeomSpec:
+    """A flat ellipsoid leaf(let): long axis `along`, face normal close to `normal`."""
+    rot = frame_from_axes(along, normal)
+    return GeomSpec(
+        type="ellipsoid",
+        role="leaf",
+        rgba=rgba4(rgba),
+        size=(float(half_length), float(half_width), float(thickness)),
+        pos=vec3(centre),
+        quat=quat_wxyz(rot),
+    )
+
+
+def bent_polyline(
+    rng: np.random.Generator,
+    start: np.ndarray,
+    direction: np.ndarray,
+    length: float,
+    segments: int,
+    bend: np.ndarray,
+    wobble: float,
+) -> np.ndarray:
+    """Points of a stem that starts along `direction` and bends towards `bend`, with noise."""
+    points = [np.asarray(start, dtype=float)]
+    d = unit(direction)
+    step = length / segments
+    for _ in range(segments):
+        d = unit(d + bend / segments + rng.normal(0.0, wobble, 3))
+        points.append(points[-1] + step * d)
+    return np.array(points)
+
+
+def closest_point_on_polyline(points: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, float]:
+    """The closest point to p on a polyline and its distance."""
+    best, best_d = points[0], np.inf
+    for a, b in itertools.pairwise(points):
+        ab = b - a
+        t = float(np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0, 1.0))
+        q = a + t * ab
+        dist = float(np.linalg.norm(p - q))
+        if dist < best_d:
+            best, best_d = q, dist
+    return best, best_d

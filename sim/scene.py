@@ -1,0 +1,321 @@
+"""Scene assembly: scenario + seed -> MJCF (dm_control.mjcf) with the arm, bin, plant, rig, lights.
+
+World frame: the arm base at the origin, z up, the plant in front along +x, the bin beside the arm
+at -y, the camera rig on a mast behind the arm looking at the plant. The arm is mounted yawed by
+-90 deg, so its zero pose (outstretched along its own +x) points over the bin, out of the plant
+and out of the cameras' view: the model's initial state is a safe one.
+
+Collision classes (contype / conaffinity bits; the arm MJCF uses the same scheme):
+  1 world rigid (floor, bin)   2 arm   4 blooms   8 leaves (soft)   16 stems and branches
+The arm touches everything; blooms touch the floor, bin and arm; leaves and stems only the arm.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from dm_control import mjcf
+
+from sim.errors import SceneError
+from sim.plants.litchi import build_litchi
+from sim.plants.rose import build_rose
+from sim.plants.spec import BloomSpec, PlantSpec
+from sim.scenario import CameraConfig, LightingConfig, PlantConfig, Scenario
+from sim.seeding import streams
+
+ASSETS_DIR = Path(
+    os.environ.get("HARVEST_ASSETS", Path(__file__).resolve().parent.parent / "assets")
+)
+ARM_XML = ASSETS_DIR / "arm" / "arm.xml"
+BIN_XML = ASSETS_DIR / "bin" / "bin.xml"
+
+ARM_PREFIX = "arm/"
+BIN_PREFIX = "bin/"
+ARM_MOUNT_YAW = -np.pi / 2  # arm +x = world -y: its zero pose points over the bin
+BIN_POSITION = (0.0, -0.6, 0.0)
+OVERVIEW_CAMERA = "overview"
+
+# One explicit registry of plant generators.
+PLANT_BUILDERS: dict[str, Callable[[PlantConfig, np.random.Generator], PlantSpec]] = {
+    "rose": build_rose,
+    "litchi": build_litchi,
+}
+
+# Densities [kg/m^3]: a Damask rose bloom weighs a few grams, a litchi fruit ~20 g.
+_DENSITY = {"flower": 300.0, "sepal": 700.0, "peduncle": 1000.0, "fruit": 1050.0, "pedicel": 900.0}
+_WELD_SOLREF = (0.005, 1.0)  # stiff stem: a 100 g cluster sags < 1 mm
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A built scene: the MJCF root and what later stages need to know about it.
+
+    Attributes:
+        root: The dm_control MJCF model.
+        scenario: The scenario it was built from.
+        seed: The seed it was built from.
+        plant: The plant's plain-data description.
+        rig_cameras: Names of the rig's cameras in the compiled model, in rig order.
+        clipper_camera: Name of the clipper camera, if any.
+        bloom_bodies: Body names of the harvestable units, in bloom order.
+        welds: Names of the weld equalities (the stems), in bloom order.
+        light_intensity: The key light's diffuse intensity as drawn for this seed.
+    """
+
+    root: mjcf.RootElement
+    scenario: Scenario
+    seed: int
+    plant: PlantSpec
+    rig_cameras: tuple[str, ...]
+    clipper_camera: str | None
+    bloom_bodies: tuple[str, ...]
+    welds: tuple[str, ...]
+    light_intensity: float
+
+    def to_xml(self) -> str:
+        """The scene as a standalone MJCF string (no external assets)."""
+        return str(self.root.to_xml_string())
+
+    def compile(self) -> mujoco.MjModel:
+        """Compile the scene into a MuJoCo model."""
+        return mujoco.MjModel.from_xml_string(self.to_xml(), self.root.get_assets())
+
+
+def _add_defaults(root: mjcf.RootElement) -> None:
+    stem = root.default.add("default", dclass="stem")
+    stem.geom.set_attributes(
+        contype=16, conaffinity=0, condim=3, group=0, friction=[0.8, 0.02, 0.001]
+    )
+    leaf = root.default.add("default", dclass="leaf")
+    # Soft leaves: they hide blooms from the cameras but barely push back on the arm. priority
+    # makes their soft solver parameters win over the arm's in a contact.
+    leaf.geom.set_attributes(
+        contype=8, conaffinity=0, condim=1, group=1, priority=2,
+        solref=[0.2, 1.0], solimp=[0.0001, 0.001, 0.01, 0.5, 2.0], margin=0.0,
+    )  # fmt: skip
+    bloom = root.default.add("default", dclass="bloom")
+    bloom.geom.set_attributes(
+        contype=4, conaffinity=3, condim=4, group=2, friction=[1.0, 0.02, 0.001]
+    )
+
+
+def _add_world(root: mjcf.RootElement, scenario: Scenario) -> None:
+    cams = scenario.cameras
+    glob = root.visual.get_children("global")
+    glob.offwidth = max(1280, cams.width)
+    glob.offheight = max(960, cams.height)
+    root.visual.quality.shadowsize = 2048
+    root.visual.quality.offsamples = 4 if cams.msaa else 0
+    root.visual.map.znear = 0.01
+    root.asset.add(
+        "texture", name="sky", type="skybox", builtin="gradient",
+        rgb1=[0.62, 0.76, 0.92], rgb2=[0.95, 0.96, 0.98], width=256, height=256,
+    )  # fmt: skip
+    root.asset.add(
+        "texture", name="soil", type="2d", builtin="flat", rgb1=[0.36, 0.27, 0.18],
+        rgb2=[0.22, 0.16, 0.1], mark="random", random=0.35, width=512, height=512,
+    )  # fmt: skip
+    root.asset.add("material", name="soil", texture="soil", texrepeat=[6, 6], specular=0.05)
+    root.asset.add("material", name="mast", rgba=[0.2, 0.2, 0.22, 1.0])
+    root.worldbody.add(
+        "geom", name="floor", type="plane", size=[4, 4, 0.1], material="soil",
+        contype=1, conaffinity=6, condim=3, friction=[1.0, 0.02, 0.001],
+    )  # fmt: skip
+
+
+def _add_lights(root: mjcf.RootElement, cfg: LightingConfig, rng: np.random.Generator) -> float:
+    intensity = cfg.intensity * max(0.0, 1.0 + rng.uniform(-1.0, 1.0) * cfg.intensity_jitter)
+    az = np.deg2rad(cfg.azimuth_deg + rng.uniform(-1.0, 1.0) * cfg.direction_jitter_deg)
+    el = np.deg2rad(
+        np.clip(cfg.elevation_deg + rng.uniform(-1.0, 1.0) * cfg.direction_jitter_deg, 5, 90)
+    )
+    # Azimuth 0: the light comes from behind the rig (from -x), shining towards +x.
+    towards = -np.array([-np.cos(el) * np.cos(az), -np.cos(el) * np.sin(az), np.sin(el)])
+    root.visual.headlight.ambient = [cfg.ambient] * 3
+    root.visual.headlight.diffuse = [0.08, 0.08, 0.08]
+    root.visual.headlight.specular = [0.0, 0.0, 0.0]
+    root.worldbody.add(
+        "light", name="sun", type="directional", dir=towards.tolist(), castshadow=True,
+        diffuse=(intensity * np.array([1.0, 0.97, 0.9])).tolist(), specular=[0.15] * 3,
+        pos=[0.0, 0.0, 3.0],
+    )  # fmt: skip
+    root.worldbody.add(
+        "light", name="sky_fill", type="directional", dir=[0.2, 0.3, -1.0], castshadow=False,
+        diffuse=(0.25 * intensity * np.array([0.85, 0.9, 1.0])).tolist(), specular=[0.0] * 3,
+        pos=[0.0, 0.0, 3.0],
+    )  # fmt: skip
+    return float(intensity)
+
+
+def camera_poses(cfg: CameraConfig) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """(name, position, xyaxes) of each rig camera, all parallel, looking at `look_at_m`.
+
+    Stereo: "left" and "right", `baseline_mm` apart along the camera x axis. Multi: layers one
+    above another (`layer_spacing_mm`, each `layer_depth_mm` farther back), cameras in a layer
+    `baseline_mm` apart, named cam0..cam{n-1} from the top layer, left to right.
+    """
+    centre = np.array(cfg.position_m)
+    forward = np.array(cfg.look_at_m) - centre
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    if np.linalg.norm(right) < 1e-6:
+        raise SceneError("cameras.look_at_m is straight above or below the rig; tilt it")
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    xyaxes = np.concatenate([right, up])
+    b = cfg.baseline_mm / 1000.0
+    if cfg.layout == "stereo":
+        return [
+            ("left", centre - 0.5 * b * right, xyaxes),
+            ("right", centre + 0.5 * b * right, xyaxes),
+        ]
+    per_layer = np.array_split(np.arange(cfg.count), cfg.layers)
+    poses = []
+    for layer, idx in enumerate(per_layer):
+        dz = (0.5 * (cfg.layers - 1) - layer) * cfg.layer_spacing_mm / 1000.0
+        back = layer * cfg.layer_depth_mm / 1000.0
+        for k, i in enumerate(idx):
+            dx = (k - 0.5 * (len(idx) - 1)) * b
+            poses.append((f"cam{i}", centre + dx * right + dz * up - back * forward, xyaxes))
+    return poses
+
+
+def _add_rig(root: mjcf.RootElement, cfg: CameraConfig) -> tuple[str, ...]:
+    poses = camera_poses(cfg)
+    lowest = min(p[2] for _, p, _ in poses)
+    mast_x = min(p[0] for _, p, _ in poses) - 0.06
+    root.worldbody.add(
+        "geom", name="mast", type="cylinder", size=[0.02, 0.5 * lowest],
+        pos=[mast_x, float(np.mean([p[1] for _, p, _ in poses])), 0.5 * lowest],
+        material="mast", contype=1, conaffinity=2,
+    )  # fmt: skip
+    for name, pos, xyaxes in poses:
+        root.worldbody.add(
+            "camera", name=name, pos=pos.tolist(), xyaxes=xyaxes.tolist(), fovy=cfg.fovy_deg
+        )
+    return tuple(name for name, _, _ in poses)
+
+
+def _add_overview_camera(root: mjcf.RootElement, plant: PlantSpec) -> None:
+    target = np.array(plant.base) + np.array([-0.25, -0.25, 0.55])
+    pos = np.array([-1.1, -1.6, 1.45])
+    forward = (target - pos) / np.linalg.norm(target - pos)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    root.worldbody.add(
+        "camera", name=OVERVIEW_CAMERA, pos=pos.tolist(), xyaxes=[*right, *up], fovy=50.0
+    )
+
+
+def _geom_attrs(g_type: str, size: tuple[float, ...], rgba: tuple[float, ...]) -> dict[str, object]:
+    return {"type": g_type, "size": list(size), "rgba": list(rgba)}
+
+
+def _add_plant(root: mjcf.RootElement, plant: PlantSpec) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    body = root.worldbody.add("body", name="plant")
+    for i, g in enumerate(plant.geoms):
+        attrs = _geom_attrs(g.type, g.size, g.rgba)
+        if g.fromto is not None:
+            attrs["fromto"] = list(g.fromto)
+        else:
+            attrs["pos"], attrs["quat"] = list(g.pos), list(g.quat)
+        body.add(
+            "geom", name=f"{g.role}_{i}", dclass="leaf" if g.role == "leaf" else "stem", **attrs
+        )
+    bodies, welds = [], []
+    for bloom in plant.blooms:
+        bodies.append(_add_bloom(root, bloom))
+        weld = f"stem_{bloom.id}"
+        root.equality.add(
+            "weld", name=weld, body1=bloom.id, body2="plant", solref=list(_WELD_SOLREF)
+        )
+        welds.append(weld)
+    return tuple(bodies), tuple(welds)
+
+
+def _add_bloom(root: mjcf.RootElement, bloom: BloomSpec) -> str:
+    body = root.worldbody.add("body", name=bloom.id, pos=list(bloom.pos), quat=list(bloom.quat))
+    body.add("freejoint", name=f"{bloom.id}_free")
+    for i, g in enumerate(bloom.geoms):
+        attrs = _geom_attrs(g.type, g.size, g.rgba)
+        if g.fromto is not None:
+            attrs["fromto"] = list(g.fromto)
+        else:
+            attrs["pos"], attrs["quat"] = list(g.pos), list(g.quat)
+        body.add(
+            "geom",
+            name=f"{bloom.id}_{g.role}_{i}",
+            dclass="bloom",
+            density=_DENSITY[g.role],
+            **attrs,
+        )
+    body.add(
+        "site",
+        name=f"{bloom.id}_cut",
+        pos=list(bloom.cut_point),
+        size=[0.003],
+        rgba=[1, 1, 0, 0.5],
+        group=4,
+    )
+    return bloom.id
+
+
+def _attach_asset(root: mjcf.RootElement, path: Path, model_name: str) -> mjcf.RootElement:
+    if not path.is_file():
+        raise SceneError(f"asset {path} is missing (set HARVEST_ASSETS to the assets/ folder)")
+    child = mjcf.from_path(str(path))
+    child.model = model_name
+    for key in child.keyframe.all_children():
+        key.remove()  # keyframes of parts would not match the scene's qpos
+    return child
+
+
+def build_scene(scenario: Scenario, seed: int) -> Scene:
+    """Build the MJCF scene of a scenario for one seed (a pure function of both)."""
+    rng = streams(seed)
+    plant = PLANT_BUILDERS[scenario.crop](scenario.plant, rng["plant"])
+
+    root = mjcf.RootElement(model=f"harvest_{scenario.name}_{seed}")
+    root.compiler.angle = "radian"
+    root.compiler.autolimits = True
+    root.option.timestep = scenario.episode.physics_dt_s
+    root.option.integrator = "implicitfast"
+    root.option.cone = "elliptic"
+    root.option.impratio = 10
+    root.size.memory = "64M"
+    _add_defaults(root)
+    _add_world(root, scenario)
+    intensity = _add_lights(root, scenario.lighting, rng["lighting"])
+
+    arm = _attach_asset(root, ARM_XML, ARM_PREFIX.rstrip("/"))
+    clipper_cam = None
+    if scenario.cameras.clipper_camera:
+        clipper = arm.find("body", "clipper")
+        clipper.add(
+            "camera", name="clipper_cam", pos=[-0.02, 0.0, 0.045], fovy=70.0,
+            xyaxes=[0.0, -1.0, 0.0, 0.45, 0.0, 0.89],
+        )  # fmt: skip
+        clipper_cam = ARM_PREFIX + "clipper_cam"
+    root.attach(arm).euler = [0.0, 0.0, ARM_MOUNT_YAW]
+    root.attach(_attach_asset(root, BIN_XML, BIN_PREFIX.rstrip("/"))).pos = list(BIN_POSITION)
+
+    rig = _add_rig(root, scenario.cameras)
+    _add_overview_camera(root, plant)
+    bodies, welds = _add_plant(root, plant)
+    return Scene(
+        root=root,
+        scenario=scenario,
+        seed=seed,
+        plant=plant,
+        rig_cameras=rig,
+        clipper_camera=clipper_cam,
+        bloom_bodies=bodies,
+        welds=welds,
+        light_intensity=intensity,
+    )
