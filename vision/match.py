@@ -1,0 +1,675 @@
+"""Correspondence of segmented regions between calibrated cameras (rectified or not).
+
+Three matchers, after the papers (../shared/papers/README.md):
+
+- `match_rose` (Rosa damascena paper): the epipolar line of a region's centroid, the shape
+  overlap of the two regions when their centroids are laid on each other, and the ordering
+  constraint along the epipolar direction.
+- `match_ncc` (litchi paper): the region's label template (its image patch, masked by the
+  region) is slid along the epipolar line in the other image; the normalised cross-correlation
+  peak gives the corresponding pixel.
+- `match_multi` (multi-camera paper): a loosely held epipolar constraint with tolerance d; a
+  camera is matched only when exactly one candidate lies within d of the epipolar line; the
+  greatest mutually consistent subset of matched cameras is kept. Works for any n >= 2 cameras.
+
+Pixels in a `Match` are measured (distorted) pixels; epipolar geometry is evaluated on ideal
+(undistorted) pixels internally.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+from scipy.optimize import linear_sum_assignment
+
+from vision.camera import Camera, FloatArray, Rig
+from vision.errors import VisionError
+from vision.segment import Region, Segmentation, U8Array
+
+
+@dataclass(frozen=True)
+class Match:
+    """One object seen in several cameras.
+
+    Attributes:
+        cameras: Indices of the cameras (rig order, ascending).
+        regions: Index of the region in each camera's segmentation (-1 when the pixel came from
+            template matching rather than from a region of that camera).
+        pixels: (n, 2) measured pixels [px], one per camera.
+        score: Matcher-specific quality (overlap, NCC, or minus the summed epipolar distance).
+    """
+
+    cameras: tuple[int, ...]
+    regions: tuple[int, ...]
+    pixels: FloatArray
+    score: float
+
+
+@dataclass(frozen=True)
+class DepthRange:
+    """The working range along each optical axis [m]: candidates outside it are rejected."""
+
+    near_m: float = 0.2
+    far_m: float = 3.0
+
+
+@dataclass(frozen=True)
+class RoseMatchParams:
+    """Epipolar + overlap + ordering matching.
+
+    Attributes:
+        tol_px: Epipolar distance tolerance, constant part [px].
+        tol_radius_frac: ... plus this fraction of the region radius (occlusion moves centroids).
+        min_overlap: Minimum intersection-over-union of the centroid-aligned shapes.
+        min_area_ratio: Minimum ratio of the smaller to the larger region area.
+        depth: Working depth range.
+    """
+
+    tol_px: float = 3.0
+    tol_radius_frac: float = 0.25
+    min_overlap: float = 0.4
+    min_area_ratio: float = 0.4
+    depth: DepthRange = DepthRange()
+
+
+@dataclass(frozen=True)
+class NccMatchParams:
+    """Label-template NCC along the epipolar line.
+
+    Attributes:
+        min_ncc: Minimum normalised cross-correlation of an accepted peak.
+        band_px: Half-width of the band around the epipolar line searched [px].
+        template_scale: Template half-size as a multiple of the region radius.
+        max_template_px: Cap on the template half-size [px] (speed).
+        require_foreground: The peak must lie on the other image's foreground mask.
+        depth: Working depth range.
+    """
+
+    min_ncc: float = 0.6
+    band_px: float = 2.0
+    template_scale: float = 1.3
+    max_template_px: int = 40
+    require_foreground: bool = True
+    depth: DepthRange = DepthRange()
+
+
+@dataclass(frozen=True)
+class MultiMatchParams:
+    """Loosely held epipolar constraint.
+
+    Attributes:
+        d_px: Tolerance d: distance of a candidate centroid to the epipolar line [px].
+        d_radius_frac: ... plus this fraction of the reference region's radius.
+        depth: Working depth range.
+    """
+
+    d_px: float = 3.0
+    d_radius_frac: float = 0.2
+    depth: DepthRange = DepthRange()
+
+
+# ---- geometry helpers -------------------------------------------------------------------------
+def _ideal(cam: Camera, uv: FloatArray) -> FloatArray:
+    if uv.size == 0 or not cam.has_distortion:
+        return np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    return cam.undistort_pixels(uv)
+
+
+def _distort(cam: Camera, uv_ideal: FloatArray) -> FloatArray:
+    """Ideal pixels (N, 2) -> measured (distorted) pixels of the same camera."""
+    if not cam.has_distortion or uv_ideal.size == 0:
+        return uv_ideal
+    K = cam.K
+    y = (uv_ideal[:, 1] - K[1, 2]) / K[1, 1]
+    x = (uv_ideal[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    xd = cam.distort_normalized(np.stack([x, y], 1))
+    return np.stack(
+        [K[0, 0] * xd[:, 0] + K[0, 1] * xd[:, 1] + K[0, 2], K[1, 1] * xd[:, 1] + K[1, 2]], 1
+    )
+
+
+def epipolar_segments(
+    cam_a: Camera, cam_b: Camera, uv_a: npt.ArrayLike, depth: DepthRange
+) -> tuple[FloatArray, FloatArray]:
+    """End points (N, 2), (N, 2) in ideal pixels of b of the rays of a's pixels over a depth range.
+
+    The segment is the part of the epipolar line where a point in the working range projects; a
+    candidate off the segment would lie nearer than `near_m` or farther than `far_m` from a.
+    """
+    pts = np.atleast_2d(np.asarray(uv_a, dtype=np.float64))
+    near = cam_a.back_project_depth(pts, depth.near_m)
+    far = cam_a.back_project_depth(pts, depth.far_m)
+    # project without distortion (ideal pixels of b)
+    out = []
+    for X in (near, far):
+        Xc = cam_b.to_camera(X)
+        z = np.maximum(Xc[:, 2], 1e-6)  # a point behind b: clamp onto the image plane's horizon
+        xn = Xc[:, :2] / z[:, None]
+        K = cam_b.K
+        out.append(
+            np.stack(
+                [K[0, 0] * xn[:, 0] + K[0, 1] * xn[:, 1] + K[0, 2], K[1, 1] * xn[:, 1] + K[1, 2]], 1
+            )
+        )
+    return out[0], out[1]
+
+
+def segment_distances(p0: FloatArray, p1: FloatArray, uv_b: FloatArray) -> FloatArray:
+    """Distances (N, M) [px] of M points to N segments p0[i]-p1[i]."""
+    if p0.shape[0] == 0 or uv_b.shape[0] == 0:
+        return np.zeros((p0.shape[0], uv_b.shape[0]))
+    d = p1 - p0
+    L2 = np.maximum((d * d).sum(1), 1e-12)
+    w = uv_b[None, :, :] - p0[:, None, :]
+    s = np.clip((w * d[:, None, :]).sum(2) / L2[:, None], 0.0, 1.0)
+    closest = p0[:, None, :] + s[..., None] * d[:, None, :]
+    return np.asarray(np.linalg.norm(uv_b[None] - closest, axis=2))
+
+
+def _line_coord(p0: FloatArray, p1: FloatArray, uv_b: FloatArray) -> FloatArray:
+    """Position (N, M) of M points projected on N segment directions [px along the segment]."""
+    d = p1 - p0
+    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    return np.asarray(((uv_b[None, :, :] - p0[:, None, :]) * d[:, None, :]).sum(2))
+
+
+def shape_overlap(ra: Region, rb: Region) -> float:
+    """Intersection over union of two region masks laid with their centroids on each other."""
+    ca = ra.centroid - np.array(ra.bbox[:2])
+    cb = rb.centroid - np.array(rb.bbox[:2])
+    off = np.rint(cb - ca).astype(int)  # position of a's mask origin in b's mask frame
+    ha, wa = ra.mask.shape
+    hb, wb = rb.mask.shape
+    x0, y0 = max(0, off[0]), max(0, off[1])
+    x1, y1 = min(wb, off[0] + wa), min(hb, off[1] + ha)
+    inter = 0
+    if x1 > x0 and y1 > y0:
+        sub_b = rb.mask[y0:y1, x0:x1]
+        sub_a = ra.mask[y0 - off[1] : y1 - off[1], x0 - off[0] : x1 - off[0]]
+        inter = int(np.count_nonzero(sub_a & sub_b))
+    union = ra.area + rb.area - inter
+    return inter / union if union > 0 else 0.0
+
+
+# ---- (1) rose: epipolar + overlap + ordering --------------------------------------------------
+def _match_pair_rose(
+    cam_a: Camera, cam_b: Camera, seg_a: Segmentation, seg_b: Segmentation, p: RoseMatchParams
+) -> list[tuple[int, int, float]]:
+    ra, rb = seg_a.regions, seg_b.regions
+    if not ra or not rb:
+        return []
+    ua = _ideal(cam_a, seg_a.centroids)
+    ub = _ideal(cam_b, seg_b.centroids)
+    p0, p1 = epipolar_segments(cam_a, cam_b, ua, p.depth)
+    dist = segment_distances(p0, p1, ub)
+    rad = np.array([r.radius for r in ra])
+    tol = p.tol_px + p.tol_radius_frac * rad
+    score = np.zeros(dist.shape)
+    for i, j in zip(*np.nonzero(dist <= tol[:, None]), strict=True):
+        a, b = ra[i], rb[j]
+        if min(a.area, b.area) < p.min_area_ratio * max(a.area, b.area):
+            continue
+        ov = shape_overlap(a, b)
+        if ov >= p.min_overlap:
+            # overlap first; the epipolar distance breaks ties
+            score[i, j] = ov - 0.01 * dist[i, j] / tol[i]
+    rows, cols = linear_sum_assignment(-score)
+    pairs = [(int(i), int(j), float(score[i, j])) for i, j in zip(rows, cols, strict=True)]
+    pairs = [q for q in pairs if q[2] > 0]
+    # ordering constraint: matches on (nearly) the same epipolar line keep their order
+    coord_a = _line_coord(p0, p1, ua)  # position of a's centroids along b's epipolar direction
+    coord_b = _line_coord(p0, p1, ub)
+    keep = [True] * len(pairs)
+    order = sorted(range(len(pairs)), key=lambda k: -pairs[k][2])
+    for x, y in itertools.combinations(order, 2):
+        if not (keep[x] and keep[y]):
+            continue
+        (i1, j1, _), (i2, j2, _) = pairs[x], pairs[y]
+        same_line = dist[i1, j2] <= tol[i1] and dist[i2, j1] <= tol[i2]
+        if not same_line:
+            continue
+        # order of a's points along the line (measured in a's own image, via the same direction)
+        sa = np.sign(coord_a[i1, i1] - coord_a[i1, i2])
+        sb = np.sign(coord_b[i1, j1] - coord_b[i1, j2])
+        if sa != 0 and sb != 0 and sa != sb:
+            keep[y] = False  # y has the lower score (order is by descending score)
+    return [q for q, k in zip(pairs, keep, strict=True) if k]
+
+
+def match_rose(
+    rig: Rig,
+    segs: Sequence[Segmentation],
+    images: Sequence[U8Array] | None = None,
+    params: RoseMatchParams | None = None,
+) -> list[Match]:
+    """Epipolar + shape overlap + ordering matching of camera 0 against every other camera.
+
+    Args:
+        rig: The cameras.
+        segs: One segmentation per camera.
+        images: Unused (uniform matcher signature).
+        params: Tolerances.
+    """
+    del images
+    p = params or RoseMatchParams()
+    return _merge_reference(
+        rig, segs, lambda j: _match_pair_rose(rig[0], rig[j], segs[0], segs[j], p)
+    )
+
+
+def _merge_reference(
+    rig: Rig,
+    segs: Sequence[Segmentation],
+    pair_fn: Callable[[int], list[tuple[int, int, float]]],
+    pixels_fn: Callable[[int, int, int], FloatArray] | None = None,
+) -> list[Match]:
+    """Merge pair matches (camera 0 -> camera j) into multi-camera matches by camera-0 region."""
+    per_ref: dict[int, list[tuple[int, int, float]]] = {}
+    for j in range(1, len(rig)):
+        for i, k, s in pair_fn(j):
+            per_ref.setdefault(i, []).append((j, k, s))
+    out = []
+    for i, obs in sorted(per_ref.items()):
+        cams = (0, *[o[0] for o in obs])
+        regs = (i, *[o[1] for o in obs])
+        pix = [segs[0].regions[i].centroid]
+        for j, k, _ in obs:
+            pix.append(pixels_fn(i, j, k) if pixels_fn else segs[j].regions[k].centroid)
+        out.append(Match(cams, regs, np.array(pix), float(np.mean([o[2] for o in obs]))))
+    return out
+
+
+# ---- (2) litchi: label-template NCC along the epipolar line ----------------------------------
+def _grey(img: U8Array) -> npt.NDArray[np.float32]:
+    return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), dtype=np.float32)
+
+
+def _ncc_pair(
+    cam_a: Camera,
+    cam_b: Camera,
+    seg_a: Segmentation,
+    seg_b: Segmentation,
+    img_a: U8Array,
+    img_b: U8Array,
+    p: NccMatchParams,
+) -> list[tuple[int, FloatArray, float]]:
+    """For each region of a, (region index, pixel in b, NCC) of its best template position."""
+    if not seg_a.regions:
+        return []
+    ga, gb = _grey(img_a), _grey(img_b)
+    H, W = gb.shape
+    ua = _ideal(cam_a, seg_a.centroids)
+    p0, p1 = epipolar_segments(cam_a, cam_b, ua, p.depth)
+    # the search runs in b's measured image: distort the segment ends (a distorted epipolar line
+    # is slightly curved; the band absorbs the bow over a short segment)
+    p0, p1 = _distort(cam_b, p0), _distort(cam_b, p1)
+    out: list[tuple[int, FloatArray, float]] = []
+    for i, r in enumerate(seg_a.regions):
+        h = int(min(p.max_template_px, max(4, round(p.template_scale * r.radius))))
+        cu, cv_ = (round(float(c)) for c in r.centroid)
+        if cu - h < 0 or cv_ - h < 0 or cu + h >= ga.shape[1] or cv_ + h >= ga.shape[0]:
+            h = min(h, cu, cv_, ga.shape[1] - 1 - cu, ga.shape[0] - 1 - cv_)
+        if h < 4:
+            continue
+        tmpl = ga[cv_ - h : cv_ + h + 1, cu - h : cu + h + 1]
+        # the label template: the region's pixels (the rest of the patch is masked out)
+        lab = np.zeros(tmpl.shape, np.uint8)
+        x0, y0 = r.bbox[0] - (cu - h), r.bbox[1] - (cv_ - h)
+        mh, mw = r.mask.shape
+        ys, xs = (
+            slice(max(0, y0), min(2 * h + 1, y0 + mh)),
+            slice(max(0, x0), min(2 * h + 1, x0 + mw)),
+        )
+        lab[ys, xs] = r.mask[ys.start - y0 : ys.stop - y0, xs.start - x0 : xs.stop - x0]
+        lab = cv2.dilate(lab, np.ones((5, 5), np.uint8))
+        if int(lab.sum()) < 16:
+            continue
+        a, b = p0[i], p1[i]
+        # clip the search segment to the image (template centres must fit)
+        lo = np.array([h, h], float)
+        hi = np.array([W - 1 - h, H - 1 - h], float)
+        seg = _clip_segment(a, b, lo, hi)
+        if seg is None:
+            continue
+        a, b = seg
+        band = p.band_px
+        x_lo = int(np.floor(min(a[0], b[0]) - band)) - h
+        x_hi = int(np.ceil(max(a[0], b[0]) + band)) + h
+        y_lo = int(np.floor(min(a[1], b[1]) - band)) - h
+        y_hi = int(np.ceil(max(a[1], b[1]) + band)) + h
+        x_lo, y_lo = max(0, x_lo), max(0, y_lo)
+        x_hi, y_hi = min(W - 1, x_hi), min(H - 1, y_hi)
+        roi = gb[y_lo : y_hi + 1, x_lo : x_hi + 1]
+        if roi.shape[0] < tmpl.shape[0] or roi.shape[1] < tmpl.shape[1]:
+            continue
+        res = _masked_ncc(roi, tmpl, lab)
+        # keep only template centres within the band around the segment
+        ry, rx = np.mgrid[0 : res.shape[0], 0 : res.shape[1]]
+        centres = np.stack([rx.ravel() + x_lo + h, ry.ravel() + y_lo + h], 1).astype(float)
+        dseg = segment_distances(a[None], b[None], centres)[0].reshape(res.shape)
+        score = np.where(dseg <= band, res, -1.0)
+        if p.require_foreground:
+            fg = seg_b.foreground[
+                y_lo + h : y_lo + h + res.shape[0], x_lo + h : x_lo + h + res.shape[1]
+            ]
+            score = np.where(fg > 0, score, -1.0)
+        k = int(np.argmax(score))
+        best = float(score.flat[k])
+        if best < p.min_ncc:
+            continue
+        py, px = divmod(k, res.shape[1])
+        dx = _parabola(score, py, px, axis=1)
+        dy = _parabola(score, py, px, axis=0)
+        uv_b = np.array([px + dx + x_lo + h, py + dy + y_lo + h], float)
+        out.append((i, uv_b, best))
+    return out
+
+
+def _masked_ncc(
+    roi: npt.NDArray[np.float32], tmpl: npt.NDArray[np.float32], mask: U8Array
+) -> npt.NDArray[np.float32]:
+    """Zero-mean NCC of a masked template over an image (TM_CCOEFF_NORMED with a mask)."""
+    res = cv2.matchTemplate(roi, tmpl, cv2.TM_CCOEFF_NORMED, mask=mask)
+    return np.asarray(np.nan_to_num(res, nan=-1.0, posinf=-1.0, neginf=-1.0), dtype=np.float32)
+
+
+def _parabola(score: npt.NDArray[np.floating], y: int, x: int, axis: int) -> float:
+    """Sub-pixel offset of a peak by a parabola through three samples along an axis."""
+    if axis == 1:
+        if x == 0 or x == score.shape[1] - 1:
+            return 0.0
+        lo, c, hi = score[y, x - 1], score[y, x], score[y, x + 1]
+    else:
+        if y == 0 or y == score.shape[0] - 1:
+            return 0.0
+        lo, c, hi = score[y - 1, x], score[y, x], score[y + 1, x]
+    if min(lo, hi) < -0.5:
+        return 0.0
+    den = lo - 2 * c + hi
+    return float(np.clip(0.5 * (lo - hi) / den, -0.5, 0.5)) if den < 0 else 0.0
+
+
+def _clip_segment(
+    a: FloatArray, b: FloatArray, lo: FloatArray, hi: FloatArray
+) -> tuple[FloatArray, FloatArray] | None:
+    """Liang-Barsky clip of segment a-b to the box lo..hi, or None if it misses."""
+    d = b - a
+    t0, t1 = 0.0, 1.0
+    for k in range(2):
+        for pk, qk in ((-d[k], a[k] - lo[k]), (d[k], hi[k] - a[k])):
+            if abs(pk) < 1e-12:
+                if qk < 0:
+                    return None
+                continue
+            t = qk / pk
+            if pk < 0:
+                t0 = max(t0, t)
+            else:
+                t1 = min(t1, t)
+    if t0 > t1:
+        return None
+    return a + t0 * d, a + t1 * d
+
+
+def match_ncc(
+    rig: Rig,
+    segs: Sequence[Segmentation],
+    images: Sequence[U8Array] | None = None,
+    params: NccMatchParams | None = None,
+) -> list[Match]:
+    """Label-template NCC matching along the epipolar line, camera 0 against every other camera.
+
+    Args:
+        rig: The cameras.
+        segs: One segmentation per camera.
+        images: One BGR image per camera (required).
+        params: Thresholds.
+    """
+    if images is None:
+        raise VisionError("match_ncc needs the images (template matching)")
+    p = params or NccMatchParams()
+    found: dict[int, dict[int, tuple[FloatArray, float]]] = {}
+    for j in range(1, len(rig)):
+        res = _ncc_pair(rig[0], rig[j], segs[0], segs[j], images[0], images[j], p)
+        # one object per pixel of b: two templates on the same spot keep the better one
+        res.sort(key=lambda q: -q[2])
+        taken: list[tuple[FloatArray, float]] = []
+        for i, uv, s in res:
+            r = segs[0].regions[i].radius
+            if any(np.linalg.norm(uv - t) < 0.7 * max(r, tr) for t, tr in taken):
+                continue
+            taken.append((uv, r))
+            found.setdefault(i, {})[j] = (uv, s)
+    out = []
+    for i, obs in sorted(found.items()):
+        cams = (0, *sorted(obs))
+        pix = [segs[0].regions[i].centroid, *[obs[j][0] for j in sorted(obs)]]
+        regs = (i, *[region_at(segs[j], obs[j][0]) for j in sorted(obs)])
+        out.append(Match(cams, regs, np.array(pix), float(np.mean([o[1] for o in obs.values()]))))
+    return out
+
+
+def region_at(seg: Segmentation, uv: FloatArray) -> int:
+    """Index of the region whose mask holds pixel uv, or -1."""
+    u, v = round(float(uv[0])), round(float(uv[1]))
+    for k, r in enumerate(seg.regions):
+        x0, y0, x1, y1 = r.bbox
+        if x0 <= u < x1 and y0 <= v < y1 and r.mask[v - y0, u - x0]:
+            return k
+    return -1
+
+
+# ---- (3) multi-camera loosely held epipolar constraint ----------------------------------------
+def match_multi(
+    rig: Rig,
+    segs: Sequence[Segmentation],
+    images: Sequence[U8Array] | None = None,
+    params: MultiMatchParams | None = None,
+) -> list[Match]:
+    """Loosely held epipolar matching over n >= 2 cameras.
+
+    Every camera serves in turn as the reference. For a reference region, a camera is matched
+    when exactly one of its regions lies within d of the epipolar line (segment over the working
+    depth); the greatest subset of matched cameras whose candidates also satisfy the constraint
+    pairwise is kept. Hypotheses are accepted greedily, most cameras first, each region used once.
+
+    Args:
+        rig: The cameras.
+        segs: One segmentation per camera.
+        images: Unused (uniform matcher signature).
+        params: Tolerance d and depth range.
+    """
+    del images
+    p = params or MultiMatchParams()
+    n = len(rig)
+    ideal = [_ideal(rig[c], segs[c].centroids) for c in range(n)]
+    rad = [np.array([r.radius for r in s.regions]) for s in segs]
+    # pairwise distance tables: D[(a, b)][i, k] = distance of b's region k to a's region i's line
+    D: dict[tuple[int, int], FloatArray] = {}
+    for a, b in itertools.permutations(range(n), 2):
+        p0, p1 = epipolar_segments(rig[a], rig[b], ideal[a], p.depth)
+        D[(a, b)] = segment_distances(p0, p1, ideal[b])
+
+    def ok(a: int, i: int, b: int, k: int) -> bool:
+        d = p.d_px + p.d_radius_frac * max(rad[a][i], rad[b][k])
+        return bool(D[(a, b)][i, k] <= d and D[(b, a)][k, i] <= d)
+
+    hyps: list[tuple[int, float, tuple[int, ...], tuple[int, ...]]] = []
+    for ref in range(n):
+        for i in range(len(segs[ref].regions)):
+            cand: dict[int, int] = {}
+            for c in range(n):
+                if c == ref or len(segs[c].regions) == 0:
+                    continue
+                d = p.d_px + p.d_radius_frac * np.maximum(rad[ref][i], rad[c])
+                within = np.nonzero(D[(ref, c)][i] <= d)[0]
+                if len(within) == 1:  # the matched-camera rule: exactly one candidate
+                    cand[c] = int(within[0])
+            if not cand:
+                continue
+            cams = sorted(cand)
+            best: tuple[int, ...] = ()
+            for size in range(len(cams), 0, -1):
+                for sub in itertools.combinations(cams, size):
+                    if all(ok(x, cand[x], y, cand[y]) for x, y in itertools.combinations(sub, 2)):
+                        best = sub
+                        break
+                if best:
+                    break
+            allc = tuple(sorted((ref, *best)))
+            regs = tuple(i if c == ref else cand[c] for c in allc)
+            cost = sum(
+                D[(x, y)][regs[allc.index(x)], regs[allc.index(y)]]
+                for x, y in itertools.permutations(allc, 2)
+            )
+            hyps.append((len(allc), float(cost), allc, regs))
+    hyps.sort(key=lambda h: (-h[0], h[1]))
+    used: set[tuple[int, int]] = set()
+    out = []
+    seen: set[tuple[tuple[int, ...], tuple[int, ...]]] = set()
+    for size, cost, cams, regs in hyps:
+        key = (cams, regs)
+        if key in seen:
+            continue
+        seen.add(key)
+        obs = set(zip(cams, regs, strict=True))
+        if obs & used:
+            continue
+        used |= obs
+        pix = np.array([segs[c].regions[r].centroid for c, r in zip(cams, regs, strict=True)])
+        out.append(Match(cams, regs, pix, -cost / max(1, size * (size - 1))))
+    return out
+
+
+MatchFn = Callable[[Rig, Sequence[Segmentation], Sequence[U8Array] | None], list[Match]]
+
+MATCHERS: Mapping[str, MatchFn] = {
+    "epipolar": match_rose,
+    "ncc": match_ncc,
+    "multi": match_multi,
+}
+
+
+def get_matcher(method: str) -> MatchFn:
+    """The matcher of a method name; VisionError lists the valid names."""
+    try:
+        return MATCHERS[method]
+    except KeyError:
+        raise VisionError(
+            f"unknown matching method {method!r} (choose from: {', '.join(MATCHERS)})"
+        ) from None
+
+
+# ---- silhouette alignment along the epipolar line --------------------------------------------
+@dataclass(frozen=True)
+class AlignParams:
+    """Sub-pixel silhouette alignment of matched regions along the epipolar line.
+
+    Attributes:
+        search_radius_frac: Shifts searched either side of the centroid difference, as a
+            fraction of the region radius.
+        blur_px: Gaussian sigma that softens the binary masks (a smooth overlap peak) [px].
+        step_px: Sampling step along the line [px].
+    """
+
+    search_radius_frac: float = 0.6
+    blur_px: float = 1.0
+    step_px: float = 0.25
+
+
+def _soft_mask(r: Region, pad: int, sigma: float) -> npt.NDArray[np.float32]:
+    m = cv2.copyMakeBorder(r.mask.astype(np.float32), pad, pad, pad, pad, cv2.BORDER_CONSTANT, 0)
+    return np.asarray(cv2.GaussianBlur(m, (0, 0), sigma) if sigma > 0 else m, dtype=np.float32)
+
+
+def align_pixel(
+    cam_a: Camera, cam_b: Camera, ra: Region, rb: Region, p: AlignParams | None = None
+) -> FloatArray:
+    """The pixel of b that corresponds to a's centroid, by silhouette alignment.
+
+    a's mask is translated along the epipolar line of its centroid; the translation that best
+    overlaps b's mask (normalised cross-correlation of the softened masks) maps a's centroid
+    into b. Unlike the centroid of b, this is not moved by a part of the bloom that only one
+    camera sees (a leaf in front of it in one view).
+
+    Returns:
+        (2,) measured pixel of b [px].
+    """
+    p = p or AlignParams()
+    R = max(ra.radius, rb.radius)
+    search = max(2.0, p.search_radius_frac * R)
+    ta = _soft_mask(ra, int(np.ceil(3 * p.blur_px)), p.blur_px)
+    pad_a = int(np.ceil(3 * p.blur_px))
+    # a's centroid relative to the top-left of its (padded) soft mask
+    ca_local = ra.centroid - np.array(ra.bbox[:2], float) + pad_a
+    ua = _ideal(cam_a, ra.centroid[None])
+    p0, p1 = epipolar_segments(cam_a, cam_b, ua, DepthRange(0.05, 50.0))
+    p0, p1 = _distort(cam_b, p0)[0], _distort(cam_b, p1)[0]
+    e = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-12)
+    # the point of the line nearest b's centroid is the search centre
+    q0 = p0 + e * float((rb.centroid - p0) @ e)
+    s = np.arange(-search, search + 1e-9, p.step_px)
+    q = q0[None] + s[:, None] * e[None]
+    tl_glob = q - ca_local[None]  # a's mask top-left in b's image coordinates
+    O = np.floor(tl_glob.min(0)).astype(int) - 1
+    top = np.ceil(tl_glob.max(0)).astype(int) + 1
+    ch, cw = int(top[1] - O[1]) + ta.shape[0], int(top[0] - O[0]) + ta.shape[1]
+    canvas = np.zeros((ch, cw), np.float32)
+    tb = _soft_mask(rb, pad_a, p.blur_px)
+    bx, by = rb.bbox[0] - pad_a - O[0], rb.bbox[1] - pad_a - O[1]  # tb's origin in the canvas
+    x0, y0 = max(0, bx), max(0, by)
+    x1, y1 = min(cw, bx + tb.shape[1]), min(ch, by + tb.shape[0])
+    if x1 <= x0 or y1 <= y0:
+        return np.asarray(rb.centroid, dtype=np.float64)
+    canvas[y0:y1, x0:x1] = tb[y0 - by : y1 - by, x0 - bx : x1 - bx]
+    corr = cv2.matchTemplate(canvas, ta, cv2.TM_CCORR_NORMED)
+    tl = tl_glob - O[None]
+    ok = (
+        (tl[:, 0] >= 0)
+        & (tl[:, 1] >= 0)
+        & (tl[:, 0] <= corr.shape[1] - 1)
+        & (tl[:, 1] <= corr.shape[0] - 1)
+    )
+    if not ok.any():
+        return np.asarray(rb.centroid, dtype=np.float64)
+    vals = cv2.remap(
+        corr,
+        tl[:, 0].astype(np.float32)[None],
+        tl[:, 1].astype(np.float32)[None],
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
+    )[0]
+    vals = np.where(ok, vals, -1.0)
+    k = int(np.argmax(vals))
+    dk = 0.0
+    if 0 < k < len(vals) - 1 and min(vals[k - 1], vals[k + 1]) > -0.5:
+        den = vals[k - 1] - 2 * vals[k] + vals[k + 1]
+        if den < 0:
+            dk = float(np.clip(0.5 * (vals[k - 1] - vals[k + 1]) / den, -0.5, 0.5))
+    return np.asarray(q0 + (s[k] + dk * p.step_px) * e, dtype=np.float64)
+
+
+def refine_match(
+    rig: Rig, segs: Sequence[Segmentation], m: Match, p: AlignParams | None = None
+) -> Match:
+    """Replace the pixels of a match (other than its first camera's) by silhouette alignment.
+
+    Cameras whose region is unknown (-1) keep their pixel.
+    """
+    c0, r0 = m.cameras[0], m.regions[0]
+    if r0 < 0:
+        return m
+    ra = segs[c0].regions[r0]
+    pix = m.pixels.copy()
+    pix[0] = ra.centroid
+    for k in range(1, len(m.cameras)):
+        c, r = m.cameras[k], m.regions[k]
+        if r >= 0:
+            pix[k] = align_pixel(rig[c0], rig[c], ra, segs[c].regions[r], p)
+    return Match(m.cameras, m.regions, pix, m.score)

@@ -1,0 +1,185 @@
+"""Localisation pipelines: images + rig -> 3D targets (segment, match, triangulate).
+
+`localize(images, rig, crop="rose", method=None)` is the entry point the episode calls. A rose
+target is one bloom; a litchi target is one fruit (the episode groups fruit into clusters).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from vision.camera import FloatArray, Rig
+from vision.errors import VisionError
+from vision.match import Match, get_matcher, refine_match
+from vision.segment import SEGMENTERS, Segmentation, U8Array
+from vision.triangulate import triangulate
+
+# The default matching method per crop: the best as measured on rendered scenes (recall,
+# precision, 3D error; see docs/vision.md and scripts/bench_vision.py).
+DEFAULT_METHOD: Mapping[str, str] = {"rose": "epipolar", "litchi": "epipolar"}
+
+
+@dataclass(frozen=True)
+class Target:
+    """One localised bloom (rose) or fruit (litchi).
+
+    Attributes:
+        position: (3,) position in the world frame [m].
+        cameras: Indices (rig order) of the cameras that matched it.
+        pixels: (n, 2) its pixel in each of those cameras [px].
+        reprojection_error_px: RMS reprojection error over those cameras [px].
+    """
+
+    position: FloatArray
+    cameras: tuple[int, ...]
+    pixels: FloatArray
+    reprojection_error_px: float
+
+    def __post_init__(self) -> None:
+        pos = np.asarray(self.position, dtype=np.float64).reshape(3)
+        pix = np.asarray(self.pixels, dtype=np.float64).reshape(-1, 2)
+        if pix.shape[0] != len(self.cameras):
+            raise VisionError(f"target: {pix.shape[0]} pixel(s) for {len(self.cameras)} camera(s)")
+        pos.flags.writeable = False
+        pix.flags.writeable = False
+        object.__setattr__(self, "position", pos)
+        object.__setattr__(self, "pixels", pix)
+        object.__setattr__(self, "cameras", tuple(int(c) for c in self.cameras))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The localisation-answer record (DESIGN.md)."""
+        return {
+            "position": [round(float(x), 6) for x in self.position],
+            "cameras": list(self.cameras),
+            "pixels": [[round(float(u), 3), round(float(v), 3)] for u, v in self.pixels],
+            "reprojection_error_px": round(float(self.reprojection_error_px), 4),
+        }
+
+
+@dataclass(frozen=True)
+class PipelineParams:
+    """Post-triangulation checks.
+
+    Attributes:
+        max_reprojection_px: Reject targets whose RMS reprojection error exceeds this [px].
+        near_m: Reject targets nearer than this to every matched camera [m].
+        far_m: Reject targets farther than this [m].
+        align: Refine matched pixels by silhouette alignment along the epipolar line.
+    """
+
+    max_reprojection_px: float = 4.0
+    near_m: float = 0.2
+    far_m: float = 3.0
+    align: bool = True
+
+
+@dataclass(frozen=True)
+class Localization:
+    """Everything one run produced (for overlays and diagnostics).
+
+    Attributes:
+        targets: The accepted targets.
+        segmentations: One per camera.
+        matches: The matcher's output (before the post-triangulation checks).
+        timing_ms: Wall time of segment / match / triangulate / total [ms].
+        method: The matching method used.
+    """
+
+    targets: tuple[Target, ...]
+    segmentations: tuple[Segmentation, ...] = field(repr=False)
+    matches: tuple[Match, ...] = field(repr=False)
+    timing_ms: Mapping[str, float]
+    method: str
+
+
+def resolve_method(crop: str, method: str | None) -> str:
+    """The matching method for a crop (its measured default when `method` is None)."""
+    if crop not in SEGMENTERS:
+        raise VisionError(f"unknown crop {crop!r} (choose from: {', '.join(SEGMENTERS)})")
+    m = DEFAULT_METHOD[crop] if method is None else method
+    get_matcher(m)  # raises with the valid names
+    return m
+
+
+def run_pipeline(
+    images: Sequence[U8Array],
+    rig: Rig,
+    crop: str = "rose",
+    method: str | None = None,
+    params: PipelineParams | None = None,
+) -> Localization:
+    """Segment every image, match across cameras, triangulate; with timings.
+
+    Args:
+        images: One BGR uint8 image (H, W, 3) per camera, in rig order.
+        rig: The calibrated cameras.
+        crop: "rose" or "litchi" (selects the segmentation).
+        method: "epipolar", "ncc" or "multi"; None takes the crop's measured default.
+        params: Post-triangulation checks.
+    """
+    p = params or PipelineParams()
+    m = resolve_method(crop, method)
+    if len(rig) < 2:
+        raise VisionError("localize needs a rig of at least two cameras")
+    rig.check_images(images)
+    t0 = time.perf_counter()
+    seg_fn = SEGMENTERS[crop]
+    segs = tuple(seg_fn(img) for img in images)
+    t1 = time.perf_counter()
+    matches = tuple(get_matcher(m)(rig, segs, images))
+    if p.align:
+        matches = tuple(refine_match(rig, segs, mt) for mt in matches)
+    t2 = time.perf_counter()
+    targets = []
+    for mt in matches:
+        cams = [rig[c] for c in mt.cameras]
+        tri = triangulate(cams, mt.pixels)
+        if not np.all(np.isfinite(tri.position)) or tri.rms_px > p.max_reprojection_px:
+            continue
+        depths = np.array([c.depth(tri.position[None])[0] for c in cams])
+        if np.any(depths < p.near_m) or np.any(depths > p.far_m):
+            continue
+        targets.append(Target(tri.position, mt.cameras, mt.pixels, tri.rms_px))
+    t3 = time.perf_counter()
+    timing = {
+        "segment": (t1 - t0) * 1e3,
+        "match": (t2 - t1) * 1e3,
+        "triangulate": (t3 - t2) * 1e3,
+        "total": (t3 - t0) * 1e3,
+    }
+    return Localization(tuple(targets), segs, matches, timing, m)
+
+
+def localize(
+    images: Sequence[U8Array], rig: Rig, crop: str = "rose", method: str | None = None
+) -> list[Target]:
+    """3D targets (world frame) from one image per camera.
+
+    Args:
+        images: One BGR uint8 image (H, W, 3) per camera, in rig order.
+        rig: The calibrated cameras (n >= 2).
+        crop: "rose" (a target per bloom) or "litchi" (a target per fruit).
+        method: "epipolar", "ncc" or "multi"; None takes the crop's measured default.
+    """
+    return list(run_pipeline(images, rig, crop, method).targets)
+
+
+def localize_timed(
+    images: Sequence[U8Array], rig: Rig, crop: str = "rose", method: str | None = None
+) -> tuple[list[Target], dict[str, float]]:
+    """As `localize`, also returning timing_ms {segment, match, triangulate, total} [ms]."""
+    loc = run_pipeline(images, rig, crop, method)
+    return list(loc.targets), dict(loc.timing_ms)
+
+
+def answer(loc: Localization) -> dict[str, Any]:
+    """The localisation answer document (DESIGN.md) of one run."""
+    return {
+        "targets": [t.to_dict() for t in loc.targets],
+        "timing_ms": {k: round(v, 3) for k, v in loc.timing_ms.items()},
+    }
