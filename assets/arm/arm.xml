@@ -65,20 +65,20 @@
               <body name="clipper" pos="0.095 0 0" gravcomp="1">
                 <geom name="palm" type="box" size="0.012 0.05 0.018" material="arm_dark" mass="0.12"/>
                 <site name="cut_point" pos="0.07 0 0" size="0.004" rgba="1 0 0 0.6" group="4"/>
-                <body name="jaw_left" pos="0 0 0">
+                <body name="jaw_left" pos="0 0 0" gravcomp="1">
                   <joint name="jaw_left" class="jaw" range="0 0.035"/>
                   <!-- Curved jaw: three segments bowing outward, a rubber pad on the inner face. -->
-                  <geom name="jaw_left_a" class="jaw" size="0.018 0.003 0.012" pos="0.03 0.006 0" euler="0 0 0.25"/>
-                  <geom name="jaw_left_b" class="jaw" size="0.02 0.003 0.012" pos="0.067 0.01 0"/>
-                  <geom name="jaw_left_c" class="jaw" size="0.016 0.003 0.012" pos="0.1 0.006 0" euler="0 0 -0.35"/>
-                  <geom name="pad_left" class="pad" size="0.022 0.003 0.011" pos="0.07 0.004 0"/>
+                  <geom name="jaw_left_a" class="jaw" mass="0.02" size="0.018 0.003 0.012" pos="0.03 0.006 0" euler="0 0 0.25"/>
+                  <geom name="jaw_left_b" class="jaw" mass="0.02" size="0.02 0.003 0.012" pos="0.067 0.01 0"/>
+                  <geom name="jaw_left_c" class="jaw" mass="0.02" size="0.016 0.003 0.012" pos="0.1 0.006 0" euler="0 0 -0.35"/>
+                  <geom name="pad_left" class="pad" mass="0.005" size="0.022 0.003 0.011" pos="0.07 0.004 0"/>
                 </body>
-                <body name="jaw_right" pos="0 0 0">
+                <body name="jaw_right" pos="0 0 0" gravcomp="1">
                   <joint name="jaw_right" class="jaw" axis="0 -1 0" range="0 0.035"/>
-                  <geom name="jaw_right_a" class="jaw" size="0.018 0.003 0.012" pos="0.03 -0.006 0" euler="0 0 -0.25"/>
-                  <geom name="jaw_right_b" class="jaw" size="0.02 0.003 0.012" pos="0.067 -0.01 0"/>
-                  <geom name="jaw_right_c" class="jaw" size="0.016 0.003 0.012" pos="0.1 -0.006 0" euler="0 0 0.35"/>
-                  <geom name="pad_right" class="pad" size="0.022 0.003 0.011" pos="0.07 -0.004 0"/>
+                  <geom name="jaw_right_a" class="jaw" mass="0.02" size="0.018 0.003 0.012" pos="0.03 -0.006 0" euler="0 0 -0.25"/>
+                  <geom name="jaw_right_b" class="jaw" mass="0.02" size="0.02 0.003 0.012" pos="0.067 -0.01 0"/>
+                  <geom name="jaw_right_c" class="jaw" mass="0.02" size="0.016 0.003 0.012" pos="0.1 -0.006 0" euler="0 0 0.35"/>
+                  <geom name="pad_right" class="pad" mass="0.005" size="0.022 0.003 0.011" pos="0.07 -0.004 0"/>
                 </body>
               </body>
             </body>
