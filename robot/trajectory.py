@@ -140,7 +140,7 @@ def ruckig_trajectory(
     traj = ruckig.Trajectory(n)
     try:
         result = ruckig.Ruckig(n).calculate(inp, traj)
-    except RuntimeError as exc:  # ruckig raises on invalid input
+    except (RuntimeError, ruckig.RuckigError) as exc:  # raised on invalid input
         raise RobotError(f"Ruckig rejected the input: {exc}") from exc
     if result != ruckig.Result.Working:
         raise RobotError(f"Ruckig found no trajectory ({result}) from {inp.current_position}")
