@@ -132,9 +132,7 @@ def test_plan_from_home_and_with_a_closed_clipper(arm: Arm) -> None:
     np.testing.assert_allclose(to_pre.arm.q[0], arm.home)
 
 
-def test_bloom_region_is_covered_except_where_the_arm_cannot_reach(
-    arm: Arm, q_drop: np.ndarray
-) -> None:
+def test_bloom_region_grid_is_planned(arm: Arm, q_drop: np.ndarray) -> None:
     """The scene's bloom region (0.3..0.9 m in front, 0.35..1.2 m high) on a coarse grid."""
     planned = 0
     for y, z in itertools.product((0.45, 0.65, 0.85), (0.45, 0.8, 1.15)):

@@ -65,6 +65,7 @@
               <body name="clipper" pos="0.095 0 0" gravcomp="1">
                 <geom name="palm" type="box" size="0.012 0.05 0.018" material="arm_dark" mass="0.12"/>
                 <site name="cut_point" pos="0.07 0 0" size="0.004" rgba="1 0 0 0.6" group="4"/>
+                <!-- Geom masses are explicit: Pinocchio ignores a mass set in a default class. -->
                 <body name="jaw_left" pos="0 0 0" gravcomp="1">
                   <joint name="jaw_left" class="jaw" range="0 0.035"/>
                   <!-- Curved jaw: three segments bowing outward, a rubber pad on the inner face. -->
