@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from robot import Arm, IKResult, RobotError, solve_ik
+from robot.ik import wrap_angle
 
 #: The issue's figures: >= 99.5 % success with <= 0.5 mm error on reachable targets.
 MIN_SUCCESS = 0.995
@@ -28,7 +29,7 @@ def _check_success(arm: Arm, res: IKResult, target: np.ndarray, pitch: float | N
     assert res.position_error_m <= MAX_ERROR_M
     assert arm.within_limits(res.q)
     if pitch is not None:
-        assert abs(arm.pitch(res.q) - pitch) <= 1e-3
+        assert abs(wrap_angle(arm.pitch(res.q) - pitch)) <= 1e-3
     return True
 
 
