@@ -26,7 +26,7 @@ import numpy as np
 
 from robot.arm import Arm, FloatArray, JointLimits
 from robot.errors import RobotError
-from robot.ik import IKResult, pitch_jacobian, refine, solve_ik
+from robot.ik import IKResult, planar_branches, solve_ik
 from robot.trajectory import (
     CONTROL_DT,
     JointTrajectory,
@@ -230,9 +230,8 @@ def cartesian_line(
     """A straight line of the cut point from FK(q_start) to ``goal`` at a fixed pitch.
 
     The path length follows a rest-to-rest jerk-limited Ruckig profile; every sample is solved
-    by damped least squares from the previous one (so the IK branch never jumps); joint
-    velocities come from the square task Jacobian (position + pitch), accelerations from their
-    finite differences.
+    in closed form on the IK branch ``q_start`` is on (so the branch never jumps), verified by
+    FK; joint velocities and accelerations are central differences of the samples.
 
     Args:
         arm: The arm.
@@ -249,6 +248,7 @@ def cartesian_line(
     Raises:
         PlanningError: A sample leaves the joint limits or the line, or needs joint speeds
             above the arm's limits (reason "path").
+        RobotError: ``q_start`` does not have the given pitch.
     """
     q0 = arm.check_q(q_start)
     start, _ = arm.fk(q0)
@@ -260,38 +260,45 @@ def cartesian_line(
         )
     direction = (end - start) / length
     s_traj = plan_trajectory([0.0], [length], limits.as_joint_limits(), dt=dt)
-    s, sd = s_traj.q[:, 0], s_traj.qd[:, 0]
-    qs = np.empty((s.size, 4))
-    qds = np.empty((s.size, 4))
-    q = q0
-    for i, (si, vi) in enumerate(zip(s, sd, strict=True)):
-        point = start + si * direction
-        q = refine(arm, q, point, pitch, tolerance_m=tolerance_m * 0.1, tolerance_rad=1e-6)
-        p, _ = arm.fk(q)
-        if np.linalg.norm(p - point) > tolerance_m or not arm.within_limits(q):
-            raise PlanningError(
-                "path",
-                f"the straight line from {start.round(4).tolist()} to {end.round(4).tolist()} "
-                f"leaves the joint limits at s = {si:.4f} m",
-            )
-        qs[i] = q
-        qds[i] = _task_velocity(arm, q, point, direction * vi)
-    if np.any(np.abs(qds) > arm.limits.velocity * (1.0 + 1e-6)):
+    points = start + np.outer(s_traj.q[:, 0], direction)
+    heading = arm.geometry.yaw_sign * float(q0[0])
+    branches, valid = planar_branches(arm.geometry, points, pitch, heading)
+    # follow the branch q_start is on: unwrap each joint along the line, then shift by whole
+    # turns so that the first sample is q_start
+    unwrapped = np.unwrap(branches, axis=1)
+    turns = np.round((q0[None, :] - unwrapped[:, 0, :]) / (2.0 * math.pi))
+    unwrapped = unwrapped + 2.0 * math.pi * turns[:, None, :]
+    gap = np.max(np.abs(unwrapped[:, 0, :] - q0[None, :]), axis=1)
+    k = int(np.argmin(gap))
+    if gap[k] > 1e-4 or not valid[k, 0]:
+        raise RobotError(
+            f"q_start is not on the line's start with pitch {pitch:.4f} rad "
+            f"(nearest branch {gap[k]:.2e} rad away)"
+        )
+    qs = unwrapped[k]
+    qs[0] = q0
+    inside = np.all((qs >= arm.lower - 1e-9) & (qs <= arm.upper + 1e-9), axis=1) & valid[k]
+    if not np.all(inside):
+        first = int(np.argmin(inside))
+        raise PlanningError(
+            "path",
+            f"the straight line from {start.round(4).tolist()} to {end.round(4).tolist()} "
+            f"leaves the joint limits (or the workspace) at s = {s_traj.q[first, 0]:.4f} m",
+        )
+    for i in range(qs.shape[0]):  # verify the closed form by FK
+        p, _ = arm.fk(qs[i])
+        if np.linalg.norm(p - points[i]) > tolerance_m:
+            raise PlanningError("path", f"line sample {i} is at {p}, not {points[i]} [m]")
+    qds = np.asarray(np.gradient(qs, dt, axis=0))
+    qds[0] = qds[-1] = 0.0  # the path parameter starts and ends at rest
+    if np.any(np.abs(qds) > arm.limits.velocity * (1.0 + 1e-3)):
         worst = np.max(np.abs(qds) / arm.limits.velocity)
         raise PlanningError(
             "path", f"the straight line needs {worst:.2f}x the joint speed limits (singularity)"
         )
     qdds = np.asarray(np.gradient(qds, dt, axis=0))
-    qds[0] = qds[-1] = 0.0
     qdds[0] = qdds[-1] = 0.0
     return JointTrajectory(dt, s_traj.t, qs, qds, qdds)
-
-
-def _task_velocity(arm: Arm, q: FloatArray, point: FloatArray, velocity: FloatArray) -> FloatArray:
-    """Joint velocity [rad/s] moving the cut point at ``velocity`` [m/s] with constant pitch."""
-    row = pitch_jacobian(arm, q, point)
-    J = np.vstack([arm.position_jacobian(q), row])
-    return np.asarray(np.linalg.lstsq(J, np.append(velocity, 0.0), rcond=None)[0])
 
 
 def _with_clipper(arm_traj: JointTrajectory, clipper: FloatArray | float) -> JointTrajectory:

@@ -123,6 +123,58 @@ def planar_candidates(
     return np.vstack(rows), np.concatenate(row_pitch), True
 
 
+def planar_branches(
+    geometry: PlanarGeometry, points: FloatArray, pitch: float, heading_fallback: float = 0.0
+) -> tuple[FloatArray, FloatArray]:
+    """The four closed-form branches for many cut points at one approach pitch.
+
+    Branches: (facing, elbow) = (+1, +1), (+1, -1), (-1, +1), (-1, -1), as in
+    :func:`planar_candidates`; joint limits are not applied and angles are not unwrapped.
+
+    Args:
+        geometry: The arm's planar geometry.
+        points: Cut points [m], arm frame, shape (N, 3).
+        pitch: Approach pitch [rad].
+        heading_fallback: Yaw heading [rad] for points on the yaw axis.
+
+    Returns:
+        (q (4, N, 4) [rad], valid (4, N) bool: whether the branch exists at that point).
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    dx = pts[:, 0] - geometry.yaw_axis_xy[0]
+    dy = pts[:, 1] - geometry.yaw_axis_xy[1]
+    r = np.hypot(dx, dy)
+    heading = np.where(r > 1e-9, np.arctan2(dy, dx), heading_fallback)
+    (l1x, l1z), (l2x, l2z), (l3x, l3z) = geometry.links
+    a, b = math.hypot(l1x, l1z), math.hypot(l2x, l2z)
+    alpha1, alpha2 = math.atan2(l1z, l1x), math.atan2(l2z, l2x)
+    s1, s2, s3 = geometry.signs
+    q = np.empty((4, pts.shape[0], 4))
+    valid = np.empty((4, pts.shape[0]), dtype=bool)
+    k = 0
+    for facing in (1.0, -1.0):
+        yaw = heading if facing > 0 else heading + math.pi
+        X = facing * r - geometry.shoulder[0]
+        Z = pts[:, 2] - geometry.shoulder[1]
+        phi = pitch if facing > 0 else math.pi - pitch
+        c, s = math.cos(phi), math.sin(phi)
+        wx = X - (l3x * c - l3z * s)
+        wz = Z - (l3x * s + l3z * c)
+        cos_g = (wx * wx + wz * wz - a * a - b * b) / (2.0 * a * b)
+        ok = np.abs(cos_g) <= 1.0 + 1e-12
+        g0 = np.arccos(np.clip(cos_g, -1.0, 1.0))
+        for elbow in (1.0, -1.0):
+            gamma = elbow * g0
+            beta1 = np.arctan2(wz, wx) - np.arctan2(b * np.sin(gamma), a + b * np.cos(gamma))
+            th1 = beta1 - alpha1
+            th2 = gamma + alpha1 - alpha2
+            q[k, :, 0] = geometry.yaw_sign * yaw
+            q[k, :, 1], q[k, :, 2], q[k, :, 3] = s1 * th1, s2 * th2, s3 * (phi - th1 - th2)
+            valid[k] = ok
+            k += 1
+    return q, valid
+
+
 def wrap_into_limits(
     q: FloatArray, lower: FloatArray, upper: FloatArray, reference: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
