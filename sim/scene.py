@@ -232,8 +232,15 @@ def _add_plant(root: mjcf.RootElement, plant: PlantSpec) -> tuple[tuple[str, ...
     for bloom in plant.blooms:
         bodies.append(_add_bloom(root, bloom))
         weld = f"stem_{bloom.id}"
+        # The anchor sits on the stem at the cut point (in the bloom's frame): anchored at a
+        # body origin far away, the weld would let the bloom swing about that distant point.
         root.equality.add(
-            "weld", name=weld, body1=bloom.id, body2="plant", solref=list(_WELD_SOLREF)
+            "weld",
+            name=weld,
+            body1="plant",
+            body2=bloom.id,
+            anchor=list(bloom.cut_point),
+            solref=list(_WELD_SOLREF),
         )
         welds.append(weld)
     return tuple(bodies), tuple(welds)

@@ -119,3 +119,48 @@ def closest_point_on_polyline(points: np.ndarray, p: np.ndarray) -> tuple[np.nda
         if dist < best_d:
             best, best_d = q, dist
     return best, best_d
+
+
+def _ellipsoid_hits(
+    geoms: list[GeomSpec], origins: np.ndarray, direction: np.ndarray
+) -> np.ndarray:
+    """Which rays origins + t * direction hit any of the ellipsoids (a boolean per origin)."""
+    hit = np.zeros(len(origins), dtype=bool)
+    for g in geoms:
+        w, x, y, z = g.quat
+        rot = Rotation.from_quat([x, y, z, w]).as_matrix()
+        size = np.asarray(g.size, dtype=float)
+        o = (origins - np.asarray(g.pos)) @ rot / size  # into the unit-sphere frame
+        v = direction @ rot / size
+        b = o @ v
+        hit |= b * b - (v @ v) * (np.einsum("ij,ij->i", o, o) - 1.0) >= 0.0
+    return hit
+
+
+def silhouette_centre(geoms: list[GeomSpec], extent: float, grid: int = 96) -> np.ndarray:
+    """The point whose projection best matches the centroid of the geoms' silhouette.
+
+    A cup-shaped bloom's silhouette centroid is not its volume centroid (the splayed petals
+    weigh more from the side), and vision finds the silhouette. Views are orthographic, from
+    directions 40..110 deg off the local z axis (the rig looks at blooms from the side); each
+    gives two linear equations, solved in least squares.
+
+    Args:
+        geoms: Ellipsoids in a common frame.
+        extent: Half-width of the square image plane around the origin [m].
+        grid: Rays per side of that square.
+    """
+    s = np.linspace(-extent, extent, grid)
+    uu, vv = (a.ravel() for a in np.meshgrid(s, s))
+    rows, rhs = [], []
+    for polar in np.deg2rad(np.arange(40.0, 111.0, 10.0)):
+        for az in np.deg2rad(np.arange(0.0, 360.0, 45.0)):
+            d = np.array([np.sin(polar) * np.cos(az), np.sin(polar) * np.sin(az), np.cos(polar)])
+            e1 = unit(np.cross(d, [0.0, 0.0, 1.0]))
+            e2 = np.cross(d, e1)
+            origins = uu[:, None] * e1 + vv[:, None] * e2 - 2.0 * extent * d
+            hit = _ellipsoid_hits(geoms, origins, d)
+            if hit.any():
+                rows += [e1, e2]
+                rhs += [uu[hit].mean(), vv[hit].mean()]
+    return np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0]

@@ -24,6 +24,7 @@ from sim.plants.geometry import (
     leaf,
     quat_wxyz,
     rotation_z_to,
+    silhouette_centre,
     unit,
 )
 from sim.plants.placement import sample_unit_centres
@@ -49,15 +50,16 @@ def _flower_geoms(rng: np.random.Generator, r: float) -> list[GeomSpec]:
             role="flower",
             rgba=hsv_rgba(hue + 4.0, min(1.0, sat + 0.1), val * 0.8),
             size=(0.5 * r, 0.5 * r, 0.42 * r),
-            pos=(0.0, 0.0, 0.05 * r),
+            pos=(0.0, 0.0, 0.0),
         )
     ]
     rings = (
-        # (count, radial position, z, tangential, radial thickness, axial, outward tilt [rad])
-        (5, 0.5 * r, 0.05 * r, 0.42 * r, 0.15 * r, 0.42 * r, 0.25),
-        (7, 0.74 * r, -0.08 * r, 0.48 * r, 0.13 * r, 0.36 * r, 0.75),
+        # (count, radial position, z, tangential, radial thickness, axial, outward tilt [rad],
+        #  reflexed twin ring)
+        (5, 0.5 * r, 0.0, 0.42 * r, 0.15 * r, 0.42 * r, 0.2, False),
+        (7, 0.72 * r, 0.1 * r, 0.48 * r, 0.13 * r, 0.34 * r, 0.8, True),
     )
-    for k, (n, rad, z, a_t, a_r, a_z, tilt) in enumerate(rings):
+    for k, (n, rad, z, a_t, a_r, a_z, tilt, reflexed) in enumerate(rings):
         phase = rng.uniform(0.0, 2.0 * np.pi)
         for i in range(n):
             az = phase + 2.0 * np.pi * i / n + rng.normal(0.0, 0.08)
@@ -66,29 +68,30 @@ def _flower_geoms(rng: np.random.Generator, r: float) -> list[GeomSpec]:
                 "x", -(tilt + rng.normal(0.0, 0.08))
             )
             shade = val * rng.uniform(0.92, 1.04) * (1.0 if k else 0.94)
-            geoms.append(
-                GeomSpec(
-                    type="ellipsoid",
-                    role="flower",
-                    rgba=hsv_rgba(hue + rng.normal(0.0, 2.0), sat * rng.uniform(0.9, 1.05), shade),
-                    size=(a_t, a_r, a_z),
-                    pos=(rad * np.cos(az), rad * np.sin(az), z),
-                    quat=quat_wxyz(rot),
+            centre = np.array([rad * np.cos(az), rad * np.sin(az), z])
+            # An open double rose: outer petals splay up and, below them, reflex down. The
+            # reflexed twin is the petal mirrored through the bloom centre (same orientation),
+            # which keeps the head's silhouette centred on the bloom from any side view.
+            for c in (centre, -centre) if reflexed else (centre,):
+                geoms.append(
+                    GeomSpec(
+                        type="ellipsoid",
+                        role="flower",
+                        rgba=hsv_rgba(
+                            hue + rng.normal(0.0, 2.0), sat * rng.uniform(0.9, 1.05), shade
+                        ),
+                        size=(a_t, a_r, a_z),
+                        pos=vec3(c),
+                        quat=quat_wxyz(rot),
+                    )
                 )
-            )
     return geoms
-
-
-def _volume_centroid(geoms: list[GeomSpec]) -> np.ndarray:
-    """Volume-weighted centre of ellipsoids (the bloom's centre, as cameras see its mass)."""
-    vols = np.array([np.prod(g.size) for g in geoms])
-    pos = np.array([g.pos for g in geoms])
-    return (vols[:, None] * pos).sum(axis=0) / vols.sum()
 
 
 def _bloom(rng: np.random.Generator, index: int, centre: np.ndarray, r: float) -> BloomSpec:
     flower = _flower_geoms(rng, r)
-    shift = _volume_centroid(flower)
+    # The bloom's centre is where cameras see the middle of its head.
+    shift = silhouette_centre(flower, 1.3 * r)
     flower = [
         GeomSpec(g.type, g.role, g.rgba, g.size, vec3(np.array(g.pos) - shift), g.quat)
         for g in flower

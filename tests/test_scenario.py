@@ -1,0 +1,113 @@
+"""Scenario validation and the CLI's handling of bad input: one line naming the key, exit 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sim.cli import main
+from sim.errors import ScenarioError
+from sim.scenario import available_scenarios, default_scenario, load_scenario, scenario_from_dict
+
+SHIPPED = {"rose_default", "litchi_default", "rose_dense", "rose_low_light", "rose_multicam"}
+
+
+def test_shipped_scenarios_load() -> None:
+    assert set(available_scenarios()) >= SHIPPED
+    for name in available_scenarios():
+        scenario = load_scenario(name)
+        assert scenario.name == name
+
+
+def test_embedded_defaults_equal_the_default_files() -> None:
+    for crop in ("rose", "litchi"):
+        file = load_scenario(f"{crop}_default").model_dump(exclude={"description"})
+        assert default_scenario(crop).model_dump(exclude={"description"}) == file
+
+
+def test_multicam_has_four_cameras() -> None:
+    assert load_scenario("rose_multicam").cameras.count == 4
+
+
+@pytest.mark.parametrize(
+    ("data", "key"),
+    [
+        ({"cameras": {"baseline_mm": -50.0}}, "cameras.baseline_mm"),
+        ({"cameras": {"count": 0, "layout": "multi"}}, "cameras.count"),
+        ({"plant": {"blooms": 0}}, "plant.blooms"),
+        ({"plant": {"bloomz": 3}}, "plant.bloomz"),
+        ({"plant": {"blooms": "many"}}, "plant.blooms"),
+        ({"lighting": {"intensity": -1}}, "lighting.intensity"),
+        ({"cameras": {"count": 3}}, "stereo layout has exactly 2 cameras"),
+        ({"plant": {"bloom_height_m": [1.0, 0.5]}}, "bloom_height_m"),
+        ({"events": [{"kind": "camera_shift", "time_s": 1.0, "camera": 5}]}, "events[0].camera"),
+        ({"crop": "tulip"}, "crop: must be one of litchi, rose"),
+    ],
+)
+def test_bad_scenarios_name_the_key(data: dict, key: str) -> None:
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(data)
+    assert key in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "bad.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("[cameras]\nbaseline_mm = -10.0\n", "cameras.baseline_mm"),
+        ("[plant]\nblooms = 0\n", "plant.blooms"),
+        ("[plant\nblooms = 3\n", "not valid TOML"),
+        ("[camera]\ncount = 2\n", "camera: unknown key"),
+    ],
+)
+def test_cli_bad_scenario_exits_2_with_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, needle: str
+) -> None:
+    path = _write(tmp_path, text)
+    assert main(["scene", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert needle in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_unknown_scenario_lists_the_shipped_ones(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["scene", "no_such_scenario", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "no_such_scenario" in err and "rose_default" in err
+
+
+def test_cli_negative_seed(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["scene", "--seed", "-1", "--out", str(tmp_path)]) == 2
+    assert "--seed" in capsys.readouterr().err
+
+
+def test_cli_process_exit_status(tmp_path: Path) -> None:
+    """The installed entry point, as a user runs it: status 2 and no traceback."""
+    path = _write(tmp_path, "[cameras]\nbaseline_mm = -10.0\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim.cli", "scene", str(path), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert "cameras.baseline_mm" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_missing_gl_names_the_debian_packages() -> None:
+    from sim.gl import missing_gl_message
+
+    msg = missing_gl_message(RuntimeError("EGL not found"))
+    assert "libegl1" in msg and "libgl1-mesa-dri" in msg
