@@ -15,6 +15,7 @@ Usage:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import sys
@@ -45,63 +46,68 @@ def load_scene(d: Path) -> tuple[Rig, list[np.ndarray], list[dict], str]:
     return rig, images, truth, crop
 
 
-def units(truth: list[dict], crop: str) -> tuple[np.ndarray, np.ndarray]:
-    """Unit centres (N, 3) [m] and whether each is 'seen' (>= 2 cameras with >= 50 % visible).
+def units(truth: list[dict], crop: str, level: str = "unit") -> tuple[list[np.ndarray], np.ndarray]:
+    """Per unit, its candidate centres (k, 3) [m]; and whether it is 'seen'.
 
-    For litchi the units are single fruit; a fruit takes its cluster's visibility.
+    'Seen': at least two cameras see at least half of it (truth.json "visible"). Units are rose
+    blooms; for litchi, clusters (a target on any of a cluster's fruit counts for the cluster,
+    its error is the distance to that fruit) or, with level="fruit", single fruit (a fruit takes
+    its cluster's visibility, so hidden fruit of a seen cluster count as missed).
     """
-    pos, seen = [], []
+    pos: list[np.ndarray] = []
+    seen = []
     for b in truth:
         s = sum(v >= 0.5 for v in b["visible"]) >= 2
-        pts = b["fruit_positions"] if crop == "litchi" else [b["position"]]
-        for p in pts:
-            pos.append(p)
+        if crop == "litchi" and level == "fruit":
+            for p in b["fruit_positions"]:
+                pos.append(np.array([p], float))
+                seen.append(s)
+        elif crop == "litchi":
+            pos.append(np.array(b["fruit_positions"], float).reshape(-1, 3))
             seen.append(s)
-    return np.array(pos, float).reshape(-1, 3), np.array(seen, bool)
+        else:
+            pos.append(np.array([b["position"]], float))
+            seen.append(s)
+    return pos, np.array(seen, bool)
 
 
-def score(targets: np.ndarray, pos: np.ndarray, seen: np.ndarray) -> dict[str, float]:
-    """Greedy one-to-one association within 25 mm; recall over seen units, precision overall."""
-    n_t = len(targets)
-    if n_t and len(pos):
-        d = np.linalg.norm(targets[:, None] - pos[None], axis=2)
-    else:
-        d = np.zeros((n_t, len(pos)))
-    pairs = sorted(((d[i, j], i, j) for i in range(n_t) for j in range(len(pos))), key=lambda q: q[0])
-    used_t: set[int] = set()
-    used_u: set[int] = set()
-    errs = []
-    errs_seen = []
-    hit = np.zeros(len(pos), bool)
-    for dist, i, j in pairs:
-        if dist > MATCH_RADIUS_M:
-            break
-        if i in used_t or j in used_u:
-            continue
-        used_t.add(i)
-        used_u.add(j)
-        hit[j] = True
-        errs.append(dist * 1e3)
-        if seen[j]:
-            errs_seen.append(dist * 1e3)
-    # a target near any unit (even one already claimed, e.g. a duplicate) is not "false"
-    near_any = (d.min(axis=1) <= MATCH_RADIUS_M) if len(pos) else np.zeros(n_t, bool)
+def score(targets: np.ndarray, pos: list[np.ndarray], seen: np.ndarray) -> dict[str, float]:
+    """Association within 25 mm; recall over seen units, precision over all targets.
+
+    Every target within 25 mm of a unit is a true target (a cluster has many fruit, so many
+    targets); a unit is found when some target lies within 25 mm of it; its error is that of its
+    nearest target. Targets farther than 25 mm from every unit are false.
+    """
+    n_t, n_u = len(targets), len(pos)
+    d = np.full((n_t, n_u), np.inf)
+    for j, p in enumerate(pos):
+        if n_t and len(p):
+            d[:, j] = np.linalg.norm(targets[:, None] - p[None], axis=2).min(axis=1)
+    near = d <= MATCH_RADIUS_M
+    true_t = near.any(axis=1) if n_u else np.zeros(n_t, bool)
+    hit = near.any(axis=0) if n_t else np.zeros(n_u, bool)
+    best = d.min(axis=0) * 1e3 if n_t else np.zeros(n_u)
+    errs = best[hit]
+    errs_seen = best[hit & seen]
+    # duplicates: true targets beyond one per unit (for roses, two targets on one bloom)
+    claimed = int(hit.sum())
     return {
         "seen": int(seen.sum()),
         "found_seen": int((hit & seen).sum()),
         "targets": n_t,
-        "true": len(used_t),
-        "false": int((~near_any).sum()),
-        "duplicates": int(near_any.sum()) - len(used_t),
-        "err_sum_mm": float(sum(errs)),
-        "err_seen_sum_mm": float(sum(errs_seen)),
+        "true": int(true_t.sum()),
+        "false": int((~true_t).sum()),
+        "duplicates": max(0, int(true_t.sum()) - claimed),
+        "err_sum_mm": float(errs.sum()),
+        "n_err": len(errs),
+        "err_seen_sum_mm": float(errs_seen.sum()),
         "n_seen_err": len(errs_seen),
-        "err_max_mm": float(max(errs, default=0.0)),
+        "err_max_mm": float(errs.max(initial=0.0)),
     }
 
 
 def bench_scenes(
-    dirs: list[Path], methods: list[str], align: bool = True
+    dirs: list[Path], methods: list[str], align: bool = True, params: PipelineParams | None = None
 ) -> dict[str, dict[str, float]]:
     """Aggregate figures per (scene group, method)."""
     rows: dict[str, dict[str, float]] = {}
@@ -110,7 +116,8 @@ def bench_scenes(
         pos, seen = units(truth, crop)
         group = d.parent.name
         for m in methods:
-            loc = run_pipeline(images, rig, crop, m, PipelineParams(align=align))
+            pp = params or PipelineParams()
+            loc = run_pipeline(images, rig, crop, m, dataclasses.replace(pp, align=align))
             tp = np.array([t.position for t in loc.targets]).reshape(-1, 3)
             s = score(tp, pos, seen)
             key = f"{group} [{len(rig)} cams] {m}{'' if align else ' (no align)'}"
@@ -134,7 +141,7 @@ def print_scene_rows(rows: dict[str, dict[str, float]]) -> None:
     for key, a in rows.items():
         rec = a["found_seen"] / max(1, a["seen"])
         prec = a["true"] / max(1, a["targets"])
-        err = a["err_sum_mm"] / max(1, a["true"])
+        err = a["err_sum_mm"] / max(1, a["n_err"])
         print(
             f"{key:40s} {int(a['scenes']):5d}  {rec:6.1%} ({int(a['found_seen'])}/{int(a['seen'])})"
             f"  {prec:6.1%}  {err:8.2f}  {a['err_seen_sum_mm'] / max(1, a['n_seen_err']):6.2f}"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -83,12 +84,50 @@ class RigCalibration:
     pair_views: tuple[int, ...]
 
 
+def _calibrate_one(
+    obj: npt.NDArray[np.float32],
+    corners: list[list[Any]],
+    c: int,
+    idx: list[int],
+    size: tuple[int, int],
+    flags: int,
+    name: str,
+    outlier_factor: float,
+) -> tuple[Any, Any, float]:
+    """calibrateCamera for one camera; views with an outlying RMS are dropped (in `corners`)."""
+    for _ in range(3):
+        if len(idx) < 3:
+            raise VisionError(
+                f"calibrate: camera {name!r} found the board in {len(idx)} view(s); need >= 3"
+            )
+        pts = [corners[v][c] for v in idx]
+        r, K, d, _, _, _, _, per_view = cv2.calibrateCameraExtended(
+            [obj] * len(pts), pts, size, np.eye(3), np.zeros(5), flags=flags
+        )
+        per_view = np.asarray(per_view).ravel()
+        bad = per_view > outlier_factor * max(float(np.median(per_view)), 0.05)
+        if not bad.any():
+            break
+        for v, is_bad in zip(list(idx), bad, strict=True):
+            if is_bad:
+                corners[v][c] = None  # dropped for this camera and its stereo pairs
+        idx = [v for v, is_bad in zip(idx, bad, strict=True) if not is_bad]
+    else:
+        pts = [corners[v][c] for v in idx]
+        r, K, d, _, _ = cv2.calibrateCamera(
+            [obj] * len(pts), pts, size, np.eye(3), np.zeros(5), flags=flags
+        )
+    return K, d, float(r)
+
+
 def calibrate_rig(
     views: Sequence[Sequence[U8Array]],
     board: Board,
     names: Sequence[str] | None = None,
     anchor: Camera | None = None,
     fix_k3: bool = True,
+    square_pixels: bool = True,
+    outlier_factor: float = 3.0,
 ) -> RigCalibration:
     """Zhang calibration of every camera, then stereo calibration against camera 0.
 
@@ -100,6 +139,9 @@ def calibrate_rig(
         anchor: Known world pose of camera 0 (its R, t are used); without it camera 0 defines
             the world frame (R = I, t = 0).
         fix_k3: Keep k3 = 0 (recommended unless the lens is wide-angle).
+        square_pixels: Keep fx = fy (CALIB_FIX_ASPECT_RATIO).
+        outlier_factor: Views whose RMS exceeds this multiple of the median view RMS are
+            dropped (a board partly hidden or a corner mis-detected), then calibration reruns.
 
     Returns:
         The calibrated rig and its reprojection figures.
@@ -114,21 +156,19 @@ def calibrate_rig(
         raise VisionError(f"calibrate: {len(names)} name(s) for {n} camera(s)")
     h, w = views[0][0].shape[:2]
     obj = board.object_points()
-    corners = [[find_corners(v[c], board) for c in range(n)] for v in views]
-    flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
-    Ks, ds, rms = [], [], []
+    corners: list[list[Any]] = [[find_corners(v[c], board) for c in range(n)] for v in views]
+    flags = (cv2.CALIB_FIX_K3 if fix_k3 else 0) | (
+        cv2.CALIB_FIX_ASPECT_RATIO if square_pixels else 0
+    )
+    Ks: list[FloatArray] = []
+    ds: list[FloatArray] = []
+    rms: list[float] = []
     for c in range(n):
-        pts = [corners[v][c] for v in range(len(views)) if corners[v][c] is not None]
-        if len(pts) < 3:
-            raise VisionError(
-                f"calibrate: camera {names[c]!r} found the board in {len(pts)} view(s); need >= 3"
-            )
+        idx = [v for v in range(len(views)) if corners[v][c] is not None]
         hc, wc = views[0][c].shape[:2]
-        r, K, d, _, _ = cv2.calibrateCamera(
-            [obj] * len(pts), pts, (wc, hc), None, None, flags=flags
-        )
-        Ks.append(K)
-        ds.append(d.ravel()[:5])
+        K, d, r = _calibrate_one(obj, corners, c, idx, (wc, hc), flags, names[c], outlier_factor)
+        Ks.append(np.asarray(K, dtype=np.float64))
+        ds.append(np.asarray(d, dtype=np.float64).ravel()[:5])
         rms.append(float(r))
     R0 = np.eye(3) if anchor is None else anchor.R
     t0 = np.zeros(3) if anchor is None else anchor.t
@@ -141,7 +181,8 @@ def calibrate_rig(
         ]
         if len(both) < 3:
             raise VisionError(
-                f"calibrate: cameras {names[0]!r} and {names[c]!r} share {len(both)} view(s); need >= 3"
+                f"calibrate: cameras {names[0]!r} and {names[c]!r} share {len(both)} view(s); "
+                "need >= 3"
             )
         hc, wc = views[0][c].shape[:2]
         r, _, _, _, _, R, T, _, _ = cv2.stereoCalibrate(
@@ -183,15 +224,15 @@ class Rectification:
     P2: FloatArray
     Q: FloatArray
 
-    def maps(self, cam_a: Camera, cam_b: Camera) -> tuple[tuple[npt.NDArray[np.float32], ...], ...]:
+    def maps(self, cam_a: Camera, cam_b: Camera) -> tuple[tuple[Any, Any], tuple[Any, Any]]:
         """cv2.remap maps ((map1x, map1y), (map2x, map2y)) that rectify the two images."""
-        out = []
+        out: list[tuple[Any, Any]] = []
         for cam, Rr, P in ((cam_a, self.R1, self.P1), (cam_b, self.R2, self.P2)):
             mx, my = cv2.initUndistortRectifyMap(
                 cam.K.copy(), cam.dist.copy(), Rr, P, (cam.width, cam.height), cv2.CV_32FC1
             )
             out.append((mx, my))
-        return tuple(out)
+        return out[0], out[1]
 
 
 def stereo_rectify(cam_a: Camera, cam_b: Camera, alpha: float = 0.0) -> Rectification:
@@ -208,7 +249,7 @@ def stereo_rectify(cam_a: Camera, cam_b: Camera, alpha: float = 0.0) -> Rectific
         T,
         alpha=alpha,
     )
-    return Rectification(R1, R2, P1, P2, Q)
+    return Rectification(*(np.asarray(m, dtype=np.float64) for m in (R1, R2, P1, P2, Q)))
 
 
 @dataclass(frozen=True)

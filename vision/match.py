@@ -42,12 +42,14 @@ class Match:
             template matching rather than from a region of that camera).
         pixels: (n, 2) measured pixels [px], one per camera.
         score: Matcher-specific quality (overlap, NCC, or minus the summed epipolar distance).
+        agreement: Lowest silhouette correlation after alignment (`refine_match`), else NaN.
     """
 
     cameras: tuple[int, ...]
     regions: tuple[int, ...]
     pixels: FloatArray
     score: float
+    agreement: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -326,7 +328,7 @@ def _ncc_pair(
             slice(max(0, x0), min(2 * h + 1, x0 + mw)),
         )
         lab[ys, xs] = r.mask[ys.start - y0 : ys.stop - y0, xs.start - x0 : xs.stop - x0]
-        lab = cv2.dilate(lab, np.ones((5, 5), np.uint8))
+        lab = np.asarray(cv2.dilate(lab, np.ones((5, 5), np.uint8)), dtype=np.uint8)
         if int(lab.sum()) < 16:
             continue
         a, b = p0[i], p1[i]
@@ -521,7 +523,7 @@ def match_multi(
                         break
                 if best:
                     break
-            allc = tuple(sorted((ref, *best)))
+            allc: tuple[int, ...] = tuple(sorted((ref, *best)))
             regs = tuple(i if c == ref else cand[c] for c in allc)
             cost = sum(
                 D[(x, y)][regs[allc.index(x)], regs[allc.index(y)]]
@@ -532,17 +534,17 @@ def match_multi(
     used: set[tuple[int, int]] = set()
     out = []
     seen: set[tuple[tuple[int, ...], tuple[int, ...]]] = set()
-    for size, cost, cams, regs in hyps:
-        key = (cams, regs)
+    for size, cost, hcams, regs in hyps:
+        key = (hcams, regs)
         if key in seen:
             continue
         seen.add(key)
-        obs = set(zip(cams, regs, strict=True))
+        obs = set(zip(hcams, regs, strict=True))
         if obs & used:
             continue
         used |= obs
-        pix = np.array([segs[c].regions[r].centroid for c, r in zip(cams, regs, strict=True)])
-        out.append(Match(cams, regs, pix, -cost / max(1, size * (size - 1))))
+        pix = np.array([segs[c].regions[r].centroid for c, r in zip(hcams, regs, strict=True)])
+        out.append(Match(hcams, regs, pix, -cost / max(1, size * (size - 1))))
     return out
 
 
@@ -583,13 +585,13 @@ class AlignParams:
 
 
 def _soft_mask(r: Region, pad: int, sigma: float) -> npt.NDArray[np.float32]:
-    m = cv2.copyMakeBorder(r.mask.astype(np.float32), pad, pad, pad, pad, cv2.BORDER_CONSTANT, 0)
+    m = np.pad(r.mask.astype(np.float32), pad)
     return np.asarray(cv2.GaussianBlur(m, (0, 0), sigma) if sigma > 0 else m, dtype=np.float32)
 
 
 def align_pixel(
     cam_a: Camera, cam_b: Camera, ra: Region, rb: Region, p: AlignParams | None = None
-) -> FloatArray:
+) -> tuple[FloatArray, float]:
     """The pixel of b that corresponds to a's centroid, by silhouette alignment.
 
     a's mask is translated along the epipolar line of its centroid; the translation that best
@@ -598,7 +600,8 @@ def align_pixel(
     camera sees (a leaf in front of it in one view).
 
     Returns:
-        (2,) measured pixel of b [px].
+        (2,) measured pixel of b [px], and the peak normalised correlation of the two softened
+        masks (1 = the silhouettes agree; a leaf in front in one view only lowers it).
     """
     p = p or AlignParams()
     R = max(ra.radius, rb.radius)
@@ -616,19 +619,19 @@ def align_pixel(
     s = np.arange(-search, search + 1e-9, p.step_px)
     q = q0[None] + s[:, None] * e[None]
     tl_glob = q - ca_local[None]  # a's mask top-left in b's image coordinates
-    O = np.floor(tl_glob.min(0)).astype(int) - 1
+    org = np.floor(tl_glob.min(0)).astype(int) - 1
     top = np.ceil(tl_glob.max(0)).astype(int) + 1
-    ch, cw = int(top[1] - O[1]) + ta.shape[0], int(top[0] - O[0]) + ta.shape[1]
+    ch, cw = int(top[1] - org[1]) + ta.shape[0], int(top[0] - org[0]) + ta.shape[1]
     canvas = np.zeros((ch, cw), np.float32)
     tb = _soft_mask(rb, pad_a, p.blur_px)
-    bx, by = rb.bbox[0] - pad_a - O[0], rb.bbox[1] - pad_a - O[1]  # tb's origin in the canvas
+    bx, by = rb.bbox[0] - pad_a - org[0], rb.bbox[1] - pad_a - org[1]  # tb's origin in canvas
     x0, y0 = max(0, bx), max(0, by)
     x1, y1 = min(cw, bx + tb.shape[1]), min(ch, by + tb.shape[0])
     if x1 <= x0 or y1 <= y0:
-        return np.asarray(rb.centroid, dtype=np.float64)
+        return np.asarray(rb.centroid, dtype=np.float64), 0.0
     canvas[y0:y1, x0:x1] = tb[y0 - by : y1 - by, x0 - bx : x1 - bx]
     corr = cv2.matchTemplate(canvas, ta, cv2.TM_CCORR_NORMED)
-    tl = tl_glob - O[None]
+    tl = tl_glob - org[None]
     ok = (
         (tl[:, 0] >= 0)
         & (tl[:, 1] >= 0)
@@ -636,7 +639,7 @@ def align_pixel(
         & (tl[:, 1] <= corr.shape[0] - 1)
     )
     if not ok.any():
-        return np.asarray(rb.centroid, dtype=np.float64)
+        return np.asarray(rb.centroid, dtype=np.float64), 0.0
     vals = cv2.remap(
         corr,
         tl[:, 0].astype(np.float32)[None],
@@ -652,7 +655,7 @@ def align_pixel(
         den = vals[k - 1] - 2 * vals[k] + vals[k + 1]
         if den < 0:
             dk = float(np.clip(0.5 * (vals[k - 1] - vals[k + 1]) / den, -0.5, 0.5))
-    return np.asarray(q0 + (s[k] + dk * p.step_px) * e, dtype=np.float64)
+    return np.asarray(q0 + (s[k] + dk * p.step_px) * e, dtype=np.float64), float(vals[k])
 
 
 def refine_match(
@@ -660,7 +663,8 @@ def refine_match(
 ) -> Match:
     """Replace the pixels of a match (other than its first camera's) by silhouette alignment.
 
-    Cameras whose region is unknown (-1) keep their pixel.
+    Cameras whose region is unknown (-1) keep their pixel. The match's `agreement` becomes the
+    lowest silhouette correlation over its cameras.
     """
     c0, r0 = m.cameras[0], m.regions[0]
     if r0 < 0:
@@ -668,8 +672,10 @@ def refine_match(
     ra = segs[c0].regions[r0]
     pix = m.pixels.copy()
     pix[0] = ra.centroid
+    agree = 1.0
     for k in range(1, len(m.cameras)):
         c, r = m.cameras[k], m.regions[k]
         if r >= 0:
-            pix[k] = align_pixel(rig[c0], rig[c], ra, segs[c].regions[r], p)
-    return Match(m.cameras, m.regions, pix, m.score)
+            pix[k], a = align_pixel(rig[c0], rig[c], ra, segs[c].regions[r], p)
+            agree = min(agree, a)
+    return Match(m.cameras, m.regions, pix, m.score, agree)

@@ -18,7 +18,7 @@ EPI_BGR = (255, 0, 255)
 
 
 def _pt(uv: FloatArray) -> tuple[int, int]:
-    return int(round(float(uv[0]))), int(round(float(uv[1])))
+    return round(float(uv[0])), round(float(uv[1]))
 
 
 def draw_segmentation(image: U8Array, seg: Segmentation) -> U8Array:
@@ -26,13 +26,13 @@ def draw_segmentation(image: U8Array, seg: Segmentation) -> U8Array:
     out = image.copy()
     thick = max(1, round(min(image.shape[:2]) / 400))
     for r in seg.regions:
-        x0, y0, x1, y1 = r.bbox
+        x0, y0 = r.bbox[:2]
         m = r.mask.astype(np.uint8)
         contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         cv2.drawContours(out, contours, -1, REGION_BGR, thick, offset=(x0, y0))
         c = _pt(r.centroid)
         if r.circle:
-            cv2.circle(out, c, int(round(r.radius)), (0, 128, 255), thick)
+            cv2.circle(out, c, round(r.radius), (0, 128, 255), thick)
         cv2.drawMarker(out, c, CENTROID_BGR, cv2.MARKER_CROSS, 6 * thick + 4, thick)
     return out
 
@@ -56,9 +56,7 @@ def draw_localization(
         ref_cam, ref_uv = obs[0]
         for ci, uv in obs:
             cv2.circle(outs[ci], _pt(uv), 4, MATCH_BGR, 2)
-            cv2.putText(
-                outs[ci], str(n), _pt(uv + 6), cv2.FONT_HERSHEY_SIMPLEX, 0.45, MATCH_BGR, 1
-            )
+            cv2.putText(outs[ci], str(n), _pt(uv + 6), cv2.FONT_HERSHEY_SIMPLEX, 0.45, MATCH_BGR, 1)
             if ci == ref_cam:
                 continue
             a, b = cameras[ref_cam], cameras[ci]

@@ -68,14 +68,18 @@ class PipelineParams:
     Attributes:
         max_reprojection_px: Reject targets whose RMS reprojection error exceeds this [px].
         near_m: Reject targets nearer than this to every matched camera [m].
-        far_m: Reject targets farther than this [m].
+        far_m: Reject targets farther than this [m] (the arm reaches ~1 m; the rose paper
+            works at 0.5..1.25 m).
         align: Refine matched pixels by silhouette alignment along the epipolar line.
+        min_agreement: With `align`, reject matches whose silhouettes correlate less than this
+            after alignment (a bloom hidden differently in two views gives an unreliable depth).
     """
 
     max_reprojection_px: float = 4.0
     near_m: float = 0.2
-    far_m: float = 3.0
+    far_m: float = 2.0
     align: bool = True
+    min_agreement: float = 0.8
 
 
 @dataclass(frozen=True)
@@ -137,6 +141,8 @@ def run_pipeline(
     t2 = time.perf_counter()
     targets = []
     for mt in matches:
+        if p.align and mt.agreement < p.min_agreement:
+            continue
         cams = [rig[c] for c in mt.cameras]
         tri = triangulate(cams, mt.pixels)
         if not np.all(np.isfinite(tri.position)) or tri.rms_px > p.max_reprojection_px:

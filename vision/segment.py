@@ -145,7 +145,7 @@ class LitchiParams:
     wavelet: str = "haar"
     wavelet_level: int = 4
     k: int = 6
-    kmeans_stride: int = 4
+    kmeans_stride: int = 8
     kmeans_iterations: int = 12
     fruit_hue_lo_deg: float = 5.0
     fruit_hue_hi_deg: float = 62.0
@@ -203,8 +203,10 @@ def _split_markers(mask: U8Array, dist: npt.NDArray[np.float32], p: SplitParams)
 
 def _split_component(mask: U8Array, p: SplitParams) -> list[BoolArray]:
     """Split one component mask (a bbox crop) into touching-blob parts (bool masks)."""
-    padded = cv2.copyMakeBorder(mask, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
-    dist = cv2.distanceTransform(padded, cv2.DIST_L2, 5)
+    padded = np.asarray(
+        cv2.copyMakeBorder(mask, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0), dtype=np.uint8
+    )
+    dist = np.asarray(cv2.distanceTransform(padded, cv2.DIST_L2, 5), dtype=np.float32)
     markers = _split_markers(padded, dist, p)
     if len(markers) <= 1:
         return [mask > 0]
@@ -279,8 +281,8 @@ def rose_mask(image: U8Array, params: RoseParams | None = None) -> U8Array:
     img = _check_image(image)
     hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV_FULL)  # hue 0..255 for 0..360 deg
     h, s, v = cv2.split(hsv)
-    lo = int(round(p.hue_lo_deg / 360.0 * 256)) % 256
-    hi = int(round(p.hue_hi_deg / 360.0 * 256)) % 256
+    lo = round(p.hue_lo_deg / 360.0 * 256) % 256
+    hi = round(p.hue_hi_deg / 360.0 * 256) % 256
     hue_ok = ((h >= lo) | (h <= hi)) if lo > hi else ((h >= lo) & (h <= hi))
     ok = hue_ok & (s >= int(p.sat_min * 255)) & (v >= int(p.int_min * 255))
     return _closing(_opening(ok.astype(np.uint8) * 255, p.open_px), p.close_px)
@@ -303,37 +305,42 @@ def normalize_illumination(image: U8Array, wavelet: str = "haar", level: int = 4
     """Wavelet illumination normalisation: divide by the low-frequency luminance.
 
     The approximation coefficients at `level` of the log-luminance are the (smooth) illumination;
-    reconstructing from them alone and dividing it out leaves reflectance, so shadowed and
-    sunlit fruit get similar brightness.
+    dividing it out leaves reflectance, so shadowed and sunlit fruit get similar brightness. For
+    speed the first two levels are an area downscale by 4 (the Haar approximation is a block
+    mean), the rest a PyWavelets decomposition; the approximation is upsampled bilinearly.
     """
     img = _check_image(image)
-    lum = np.log1p(img.max(axis=2).astype(np.float32))
-    max_level = pywt.dwt_max_level(min(lum.shape), pywt.Wavelet(wavelet).dec_len)
-    lev = max(1, min(level, max_level))
-    coeffs = pywt.wavedec2(lum, wavelet, level=lev)
-    approx_only = [coeffs[0]] + [tuple(np.zeros_like(d) for d in c) for c in coeffs[1:]]
-    illum = pywt.waverec2(approx_only, wavelet)[: lum.shape[0], : lum.shape[1]]
-    illum = cv2.GaussianBlur(illum.astype(np.float32), (0, 0), 2.0 ** (lev - 1))
-    gain = np.exp(np.log1p(160.0) - illum)  # bring the local illumination to ~160 grey levels
-    gain = np.clip(gain, 0.5, 6.0)[:, :, None]
-    return np.clip(img.astype(np.float32) * gain, 0, 255).astype(np.uint8)
+    H, W = img.shape[:2]
+    lum = cv2.max(cv2.max(img[:, :, 0], img[:, :, 1]), img[:, :, 2])
+    pre = 4 if min(H, W) >= 64 else 1
+    small = cv2.resize(lum, (max(1, W // pre), max(1, H // pre)), interpolation=cv2.INTER_AREA)
+    log = np.log1p(small.astype(np.float32))
+    rest = max(0, level - int(np.log2(pre)))
+    max_level = pywt.dwt_max_level(min(log.shape), pywt.Wavelet(wavelet).dec_len)
+    lev = max(0, min(rest, max_level))
+    # orthonormal 2D approximation coefficients carry a gain of 2 per level
+    approx = pywt.wavedec2(log, wavelet, level=lev)[0] / (2.0**lev) if lev > 0 else log
+    illum = cv2.resize(approx.astype(np.float32), (W, H), interpolation=cv2.INTER_LINEAR)
+    gain = np.exp(np.float32(np.log1p(160.0)) - illum)  # local illumination -> ~160 grey levels
+    gain = np.clip(gain, 0.5, 6.0)
+    out = img.astype(np.float32) * gain[:, :, None]
+    return np.asarray(np.clip(out, 0, 255), dtype=np.uint8)
 
 
 def _kmeans(X: FloatArray, k: int, iterations: int) -> FloatArray:
-    """Deterministic Lloyd K-means (farthest-point start). Returns (k, d) centres."""
+    """Deterministic Lloyd K-means (robust farthest-point start). Returns (k, d) centres."""
     n = X.shape[0]
     k = min(k, n)
     centres = [X[int(np.argmin(np.linalg.norm(X - X.mean(0), axis=1)))]]
     d2 = np.sum((X - centres[0]) ** 2, axis=1)
     for _ in range(1, k):
-        # farthest point among those beyond the 99th percentile of distances is an outlier;
-        # take the point at the 98th percentile of distance instead (robust farthest point)
+        # the farthest points are outliers (glare, noise): take the 98th percentile of distance
         idx = int(np.argsort(d2)[int(0.98 * (n - 1))])
         centres.append(X[idx])
         d2 = np.minimum(d2, np.sum((X - X[idx]) ** 2, axis=1))
     C = np.array(centres)
     for _ in range(iterations):
-        lab = np.argmin(((X[:, None, :] - C[None]) ** 2).sum(2), axis=1)
+        lab = _nearest(X, C)
         for j in range(k):
             sel = lab == j
             if sel.any():
@@ -341,34 +348,67 @@ def _kmeans(X: FloatArray, k: int, iterations: int) -> FloatArray:
     return C
 
 
+def _nearest(X: npt.NDArray[np.floating], C: npt.NDArray[np.floating]) -> npt.NDArray[np.intp]:
+    """Index of the nearest centre for each row: argmin |x - c|^2 = argmin (|c|^2 - 2 x.c)."""
+    Cf = C.astype(X.dtype)
+    cols = [np.ascontiguousarray(X[:, i]) for i in range(X.shape[1])]
+    score = np.empty((Cf.shape[0], X.shape[0]), X.dtype)
+    for j, c in enumerate(Cf):
+        acc = np.full(X.shape[0], (c * c).sum(), X.dtype)
+        for i, col in enumerate(cols):
+            acc -= (2.0 * c[i]) * col
+        score[j] = acc
+    return np.asarray(np.argmin(score, axis=0))
+
+
+def _nearest_is(
+    X: npt.NDArray[np.float32], C: FloatArray, member: npt.NDArray[np.bool_]
+) -> npt.NDArray[np.bool_]:
+    """Whether each row's nearest centre is a member (running minima: fast on full images)."""
+    cols = [np.ascontiguousarray(X[:, i]) for i in range(X.shape[1])]
+    best = {
+        True: np.full(X.shape[0], np.inf, np.float32),
+        False: np.full(X.shape[0], np.inf, np.float32),
+    }
+    for c, is_member in zip(C.astype(np.float32), member, strict=True):
+        acc = np.full(X.shape[0], (c * c).sum(), np.float32)
+        for i, col in enumerate(cols):
+            acc -= (2.0 * c[i]) * col
+        np.minimum(best[bool(is_member)], acc, out=best[bool(is_member)])
+    return np.asarray(best[True] < best[False])
+
+
 def litchi_mask(image: U8Array, params: LitchiParams | None = None) -> U8Array:
     """Binary mask (uint8 0/255) of red-fruit pixels: wavelet normalisation + K-means clusters."""
     p = params or LitchiParams()
     norm = normalize_illumination(image, p.wavelet, p.wavelet_level)
-    lab = cv2.cvtColor(norm, cv2.COLOR_BGR2Lab).astype(np.float32)
-    # features: L (down-weighted), a*, b* (8-bit Lab has a, b offset by 128)
-    feat = np.stack([0.35 * lab[:, :, 0], lab[:, :, 1] - 128.0, lab[:, :, 2] - 128.0], axis=2)
+    lab = cv2.cvtColor(norm, cv2.COLOR_BGR2Lab)
+    L, A, B = cv2.split(lab)
+    a = A.astype(np.float32) - 128.0  # 8-bit Lab has a*, b* offset by 128
+    b = B.astype(np.float32) - 128.0
+    # features: L (down-weighted), a*, b*
+    feat = np.stack([0.35 * L.astype(np.float32), a, b], axis=2).reshape(-1, 3)
     s = max(1, p.kmeans_stride)
-    sample = feat[::s, ::s].reshape(-1, 3).astype(np.float64)
+    sample = np.stack(
+        [0.35 * L[::s, ::s].astype(np.float64), a[::s, ::s], b[::s, ::s]], axis=2
+    ).reshape(-1, 3)
     C = _kmeans(sample, p.k, p.kmeans_iterations)
     hue = np.degrees(np.arctan2(C[:, 2], C[:, 1]))
     chroma = np.hypot(C[:, 1], C[:, 2])
-    fruit = (hue >= p.fruit_hue_lo_deg) & (hue <= p.fruit_hue_hi_deg) & (chroma >= p.fruit_chroma_min)
-    flat = feat.reshape(-1, 3)
-    d = np.stack([((flat - c.astype(np.float32)) ** 2).sum(1) for c in C], axis=1)
-    labels = np.argmin(d, axis=1).reshape(feat.shape[:2])
-    mask = fruit[labels]
+    fruit = (
+        (hue >= p.fruit_hue_lo_deg) & (hue <= p.fruit_hue_hi_deg) & (chroma >= p.fruit_chroma_min)
+    )
+    if not fruit.any():
+        return np.zeros(image.shape[:2], np.uint8)
+    mask = _nearest_is(feat, C, fruit).reshape(image.shape[:2])
     # pixel-level check as well: a pixel of a fruit cluster must itself be red enough
-    a, b = feat[:, :, 1], feat[:, :, 2]
-    ph = np.degrees(np.arctan2(b, a))
-    mask &= (ph >= p.fruit_hue_lo_deg - 10) & (ph <= p.fruit_hue_hi_deg + 10)
-    mask &= np.hypot(a, b) >= 0.7 * p.fruit_chroma_min
+    mag, ang = cv2.cartToPolar(a, b, angleInDegrees=True)  # angle of (a*, b*) in 0..360
+    ang = np.where(ang > 180.0, ang - 360.0, ang)
+    mask &= (ang >= p.fruit_hue_lo_deg - 10) & (ang <= p.fruit_hue_hi_deg + 10)
+    mask &= mag >= 0.7 * p.fruit_chroma_min
     out = _opening(mask.astype(np.uint8) * 255, p.open_px)
-    close = int(round(p.close_frac * min(out.shape))) | 1
-    if close >= 3:
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close, close))
-        out = cv2.morphologyEx(out, cv2.MORPH_CLOSE, k)
-    return np.asarray(out, dtype=np.uint8)
+    close = round(p.close_frac * min(out.shape)) | 1
+    return _closing(out, close) if close >= 3 else out
 
 
 def _hough_refine(p: LitchiParams) -> Callable[[Region], Region]:
@@ -377,7 +417,9 @@ def _hough_refine(p: LitchiParams) -> Callable[[Region], Region]:
     def refine(r: Region) -> Region:
         m = r.mask.astype(np.uint8) * 255
         pad = max(4, int(0.5 * r.radius))
-        m = cv2.copyMakeBorder(m, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+        m = np.asarray(
+            cv2.copyMakeBorder(m, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0), np.uint8
+        )
         dist = cv2.distanceTransform(m, cv2.DIST_L2, 5)
         r_in = float(dist.max())
         if r_in < 4:

@@ -76,7 +76,7 @@ class Rendering:
 
 
 def _hsv_to_bgr(h_deg: float, s: float, v: float) -> FloatArray:
-    px = np.uint8([[[int(h_deg / 2) % 180, int(s * 255), int(v * 255)]]])
+    px = np.array([[[int(h_deg / 2) % 180, int(s * 255), int(v * 255)]]], dtype=np.uint8)
     return np.asarray(cv2.cvtColor(px, cv2.COLOR_HSV2BGR)[0, 0] / 255.0, dtype=np.float64)
 
 
@@ -121,9 +121,7 @@ def make_scene(
             hue = float(rng.uniform(350, 368)) % 360
             col = _hsv_to_bgr(hue, float(rng.uniform(0.7, 0.9)), float(rng.uniform(0.65, 0.9)))
         p = c + (rng.random(3) - 0.5) * ext
-        if all(
-            np.linalg.norm(p - b.centre) >= min_separation * (r + b.radius) for b in blooms
-        ):
+        if all(np.linalg.norm(p - b.centre) >= min_separation * (r + b.radius) for b in blooms):
             blooms.append(Sphere(p, r, col, float(rng.uniform(0, 2 * np.pi))))
     leaves: list[Leaf] = []
     for _ in range(n_leaves):
@@ -141,7 +139,9 @@ def make_scene(
             col = _hsv_to_bgr(float(rng.uniform(20, 40)), 0.5, float(rng.uniform(0.3, 0.5)))
         else:
             col = _hsv_to_bgr(
-                float(rng.uniform(70, 140)), float(rng.uniform(0.4, 0.8)), float(rng.uniform(0.35, 0.7))
+                float(rng.uniform(70, 140)),
+                float(rng.uniform(0.4, 0.8)),
+                float(rng.uniform(0.35, 0.7)),
             )
         leaves.append(Leaf(p, u * a, w * b, col))
     ld = np.array([rng.uniform(-0.5, 0.5), -1.0, rng.uniform(0.3, 1.0)])
