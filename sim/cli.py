@@ -19,6 +19,7 @@ from vision.errors import VisionError
 COMMAND_MODULES: tuple[str, ...] = (
     "sim.commands.scene",
     "sim.commands.vision",
+    "sim.commands.campaign",
 )
 
 USER_ERRORS = (HarvestError, VisionError, RobotError)
