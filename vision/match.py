@@ -630,6 +630,8 @@ def align_pixel(
     if x1 <= x0 or y1 <= y0:
         return np.asarray(rb.centroid, dtype=np.float64), 0.0
     canvas[y0:y1, x0:x1] = tb[y0 - by : y1 - by, x0 - bx : x1 - bx]
+    # normalised correlation of the soft masks (measured better than the plain overlap on the
+    # rendered scenes: docs/vision.md)
     corr = cv2.matchTemplate(canvas, ta, cv2.TM_CCORR_NORMED)
     tl = tl_glob - org[None]
     ok = (

@@ -112,7 +112,7 @@ class RoseParams:
     """
 
     hue_lo_deg: float = 285.0
-    hue_hi_deg: float = 20.0
+    hue_hi_deg: float = 12.0
     sat_min: float = 0.25
     int_min: float = 0.08
     open_px: int = 3

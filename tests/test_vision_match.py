@@ -1,0 +1,220 @@
+"""The three matchers on synthetic detections (discs at projected points, with pixel noise)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vision.camera import Rig
+from vision.match import (
+    MultiMatchParams,
+    match_multi,
+    match_ncc,
+    match_rose,
+    refine_match,
+)
+from vision.pipeline import localize
+from vision.segment import Region, Segmentation
+from vision.synthetic import line_rig, make_scene, render_rig
+
+
+def _disc(centre: np.ndarray, radius: float) -> Region:
+    r = int(np.ceil(radius)) + 1
+    cu, cv = int(round(centre[0])), int(round(centre[1]))
+    yy, xx = np.mgrid[cv - r : cv + r + 1, cu - r : cu + r + 1]
+    mask = (xx - centre[0]) ** 2 + (yy - centre[1]) ** 2 <= radius**2
+    return Region(np.asarray(centre, float), (cu - r, cv - r, cu + r + 1, cv + r + 1),
+                  int(mask.sum()), mask, float(radius))  # fmt: skip
+
+
+def _segs(rig: Rig, X: np.ndarray, rng: np.random.Generator, noise_px: float,
+          radius_m: float = 0.03, drop: dict[int, set[int]] | None = None) -> list[Segmentation]:  # fmt: skip
+    """Per camera, one disc region per visible point (order shuffled); point ids in .area order."""
+    segs = []
+    for c, cam in enumerate(rig.cameras):
+        uv = cam.project(X)
+        z = cam.depth(X)
+        regs = []
+        for k in rng.permutation(len(X)):
+            if drop and k in drop.get(c, set()):
+                continue
+            rpx = cam.K[0, 0] * radius_m / z[k]
+            regs.append(_disc(uv[k] + rng.normal(0, noise_px, 2), rpx))
+        segs.append(Segmentation(tuple(regs), np.zeros((cam.height, cam.width), np.uint8)))
+    return segs
+
+
+def _point_of(rig: Rig, X: np.ndarray, cam: int, uv: np.ndarray) -> int:
+    return int(np.argmin(np.linalg.norm(rig[cam].project(X) - uv, axis=1)))
+
+
+def _spread_points(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Points 0.7..1.2 m in front of the rig, 12 cm apart, on distinct image rows (unambiguous)."""
+    pts: list[np.ndarray] = []
+    while len(pts) < n:
+        p = np.array([rng.uniform(-0.3, 0.3), rng.uniform(0.7, 1.2), rng.uniform(-0.2, 0.2)])
+        # image rows (f = 800 px) at least 30 px apart: no two on one epipolar line
+        if all(
+            np.linalg.norm(p - q) > 0.12 and 800 * abs(p[2] / p[1] - q[2] / q[1]) > 30 for q in pts
+        ):
+            pts.append(p)
+    return np.array(pts)
+
+
+def _check_correct(rig: Rig, X: np.ndarray, matches: list) -> int:
+    """Number of matches whose pixels all belong to one point; asserts none mixes points."""
+    for m in matches:
+        ids = {_point_of(rig, X, c, uv) for c, uv in zip(m.cameras, m.pixels, strict=True)}
+        assert len(ids) == 1, f"match {m.cameras} mixes points {ids}"
+    return len(matches)
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("matcher", [match_rose, match_multi])
+def test_stereo_matchers_recover_all_pairs(seed: int, matcher: object) -> None:
+    rng = np.random.default_rng(seed)
+    rig = line_rig(2, 0.1)
+    X = _spread_points(rng, 8)
+    segs = _segs(rig, X, rng, noise_px=0.3)
+    matches = matcher(rig, segs, None)  # type: ignore[operator]
+    assert _check_correct(rig, X, matches) == len(X)
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 6])
+def test_multi_matches_use_every_camera(n: int) -> None:
+    rng = np.random.default_rng(10 + n)
+    rig = line_rig(n, 0.08, rows=2 if n >= 4 else 1)
+    X = _spread_points(rng, 8)
+    matches = match_multi(rig, _segs(rig, X, rng, noise_px=0.3), None)
+    assert _check_correct(rig, X, matches) == len(X)
+    assert all(len(m.cameras) == n for m in matches)
+
+
+def test_multi_exactly_one_candidate_rule_and_more_cameras_find_more() -> None:
+    # Two blooms side by side at the same height and depth: in a horizontal pair each lies on
+    # the other's epipolar line within the working depth, so no camera has exactly one
+    # candidate and nothing may be matched.
+    X = np.array([[0.0, 1.0, 0.0], [0.06, 1.0, 0.0]])
+    rng = np.random.default_rng(0)
+    pair = line_rig(2, 0.1)
+    assert match_multi(pair, _segs(pair, X, rng, 0.1), None) == []
+    # A third camera above the pair disambiguates: both are found, correctly.
+    grid = line_rig(4, 0.1, rows=2)
+    three = grid.subset([0, 1, 2])
+    m3 = match_multi(three, _segs(three, X, rng, 0.1), None)
+    assert _check_correct(three, X, m3) == 2
+
+
+def test_multi_keeps_greatest_consistent_subset() -> None:
+    rng = np.random.default_rng(3)
+    rig = line_rig(4, 0.1, rows=2)
+    X = _spread_points(rng, 5)
+    segs = _segs(rig, X, rng, 0.2)
+    # camera 3 sees point 0 displaced 25 px across its epipolar lines: it must be left out
+    regs = list(segs[3].regions)
+    k = (
+        _point_of(rig, X, 3, np.array([r.centroid for r in regs])[0:0].reshape(0, 2))
+        if False
+        else None
+    )
+    del k
+    uv0 = rig[3].project(X[:1])[0]
+    j = int(np.argmin([np.linalg.norm(r.centroid - uv0) for r in regs]))
+    regs[j] = _disc(regs[j].centroid + np.array([0.0, 25.0]), regs[j].radius)
+    segs[3] = Segmentation(tuple(regs), segs[3].foreground)
+    matches = match_multi(rig, segs, None, MultiMatchParams(d_px=2.0, d_radius_frac=0.0))
+    for m in matches:
+        ids = {
+            _point_of(rig, X, c, uv) for c, uv in zip(m.cameras, m.pixels, strict=True) if c != 3
+        }
+        assert len(ids) == 1
+    m0 = [m for m in matches if _point_of(rig, X, m.cameras[0], m.pixels[0]) == 0]
+    assert len(m0) == 1 and m0[0].cameras == (0, 1, 2)
+    assert sum(len(m.cameras) == 4 for m in matches) == len(X) - 1
+
+
+def _occlude(r: Region, keep: np.ndarray) -> Region:
+    cut = r.mask & keep
+    ys, xs = np.nonzero(cut)
+    c = np.array([xs.mean() + r.bbox[0], ys.mean() + r.bbox[1]])
+    return Region(c, r.bbox, int(cut.sum()), cut, r.radius)
+
+
+def test_alignment_recovers_disparity_of_partly_hidden_disc() -> None:
+    # In camera b a leaf hides the lower left of the disc: b's centroid moves right by 3 px;
+    # silhouette alignment along the (horizontal) epipolar line removes most of that bias
+    # (measured: 0.81 px left, the overlap's slope at the true shift is not zero).
+    rig = line_rig(2, 0.1)
+    X = np.array([[0.0, 0.9, 0.0]])
+    segs = _segs(rig, X, np.random.default_rng(0), 0.0)
+    rb = segs[1].regions[0]
+    h, w = rb.mask.shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    segs[1] = Segmentation((_occlude(rb, ~((xx < 0.4 * w) & (yy > 0.5 * h))),), segs[1].foreground)
+    m = match_rose(rig, segs, None)
+    assert len(m) == 1
+    true_b = rig[1].project(X)[0]
+    centroid_err = abs(m[0].pixels[1, 0] - true_b[0])
+    assert centroid_err > 2.0  # centroid disparity: biased
+    refined = refine_match(rig, segs, m[0])
+    aligned_err = abs(refined.pixels[1, 0] - true_b[0])
+    assert aligned_err < 0.4 * centroid_err and aligned_err < 1.0
+    assert refined.agreement < 0.97
+
+
+def test_alignment_flags_one_sided_occlusion() -> None:
+    # A leaf hides the whole right 40 % in b: the silhouettes no longer pin the disparity
+    # (a plateau); the aligned pixel is no worse than the centroid and the agreement drops.
+    rig = line_rig(2, 0.1)
+    X = np.array([[0.0, 0.9, 0.0]])
+    segs = _segs(rig, X, np.random.default_rng(0), 0.0)
+    rb = segs[1].regions[0]
+    h, w = rb.mask.shape
+    _, xx = np.mgrid[0:h, 0:w]
+    segs[1] = Segmentation((_occlude(rb, xx < 0.6 * w),), segs[1].foreground)
+    m = match_rose(rig, segs, None)[0]
+    refined = refine_match(rig, segs, m)
+    true_u = rig[1].project(X)[0, 0]
+    assert abs(refined.pixels[1, 0] - true_u) <= abs(m.pixels[1, 0] - true_u)
+    assert refined.agreement < 0.85
+    full = refine_match(rig, _segs(rig, X, np.random.default_rng(0), 0.0), m)
+    assert full.agreement > 0.99
+
+
+@pytest.mark.parametrize("crop", ["rose", "litchi"])
+def test_ncc_matcher_on_rendered_spheres(crop: str) -> None:
+    rng = np.random.default_rng(5)
+    scene = make_scene(rng, crop, n_blooms=8, n_leaves=10)
+    rig = line_rig(2, 0.1)
+    views = render_rig(scene, rig, rng)
+    from vision.segment import SEGMENTERS
+
+    segs = [SEGMENTERS[crop](v.image) for v in views]
+    matches = match_ncc(rig, segs, [v.image for v in views])
+    centres = np.array([b.centre for b in scene.blooms])
+    good = 0
+    for m in matches:
+        ids = {_point_of(rig, centres, c, uv) for c, uv in zip(m.cameras, m.pixels, strict=True)}
+        good += len(ids) == 1
+    assert len(matches) >= 5
+    assert good >= len(matches) - 1
+
+
+def test_localize_on_synthetic_litchi_scene() -> None:
+    rng = np.random.default_rng(2)
+    scene = make_scene(rng, "litchi", n_blooms=15)
+    rig = line_rig(2, 0.1)
+    views = render_rig(scene, rig, rng)
+    targets = localize([v.image for v in views], rig, "litchi")
+    centres = np.array([b.centre for b in scene.blooms])
+    seen = (np.array([v.visible_fraction for v in views]) >= 0.5).sum(0) >= 2
+    err = np.array([np.linalg.norm(centres - t.position, axis=1).min() for t in targets])
+    true = err <= 0.025
+    found = {int(np.argmin(np.linalg.norm(centres - t.position, axis=1))) for t in targets}
+    # measured on this seed: see docs/vision.md for the figures over many scenes
+    assert true.mean() >= 0.85
+    assert len(found & set(np.flatnonzero(seen))) >= 0.8 * seen.sum()
+    assert np.mean(err[true]) < 0.010
+    for t in targets:
+        assert t.position.shape == (3,) and t.pixels.shape == (len(t.cameras), 2)
+        assert t.reprojection_error_px < 4.0
