@@ -15,9 +15,9 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The main job: a default rose scene (the harvest episode replaces this when it lands).
+# The main job: a default rose harvest episode (result.json, overlays) in $(OUT).
 run: $(STAMP)
-	$(BIN)/harvest scene --out $(OUT)
+	$(BIN)/harvest run --out $(OUT)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

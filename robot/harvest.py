@@ -32,6 +32,7 @@ from robot.trajectory import (
     JointTrajectory,
     concatenate,
     plan_trajectory,
+    plan_waypoints,
     trajectory_duration,
 )
 
@@ -97,6 +98,10 @@ class HarvestConfig:
             of the joint moves plus this penalty per radian of tilt [s/rad], which keeps the
             approach horizontal unless a tilt saves more time.
         dt: Control period of the samples [s].
+        transit_radius_m: Moves between the bin and a plant swing the arm sideways; with a
+            radius, they pass through a folded pose whose cut point is this far from the yaw
+            axis (inside the plant's front face), so that the extended arm never sweeps
+            through the plant [m]. None moves directly.
     """
 
     precut_offset_m: float = 0.08
@@ -108,8 +113,11 @@ class HarvestConfig:
     drop_pitch: float | None = 0.0
     pitch_penalty_s_per_rad: float = 0.5
     dt: float = CONTROL_DT
+    transit_radius_m: float | None = None
 
     def __post_init__(self) -> None:
+        if self.transit_radius_m is not None and not self.transit_radius_m > 0:
+            raise RobotError("transit_radius_m must be > 0 [m] or None")
         if not self.precut_offset_m > 0 or not self.retract_offset_m > 0:
             raise RobotError("precut_offset_m and retract_offset_m must be > 0 [m]")
         if not self.pitches:
@@ -426,6 +434,16 @@ def _pitch_order(
     return [p for _, _, p in sorted(scored)]
 
 
+def _transit_pose(arm: Arm, point: FloatArray, q_near: FloatArray, radius: float) -> FloatArray:
+    """A folded pose at the same yaw and height as ``point``, its cut point ``radius`` out."""
+    xy = point[:2]
+    r = float(np.linalg.norm(xy))
+    if r <= radius:
+        return q_near
+    fold = np.array([xy[0] * radius / r, xy[1] * radius / r, point[2]])
+    return _require(solve_ik(arm, fold, None, q_near), "transit", fold)
+
+
 def _plan_with_pitch(
     arm: Arm,
     q0: FloatArray,
@@ -446,8 +464,16 @@ def _plan_with_pitch(
     retract = cartesian_line(arm, q_cut, retreat_goal, pitch, cfg.line, dt)
     q_drop = _require(solve_ik(arm, drop, cfg.drop_pitch, retract.q[-1]), "drop", drop)
     limits5 = arm.limits.stacked(arm.clipper.limits)
-    to_pre = plan_trajectory(np.append(q0, c0), np.append(q_pre, c_open), limits5, dt=dt)
-    to_bin = plan_trajectory(retract.q[-1], q_drop, arm.limits, dt=dt)
+    if cfg.transit_radius_m is None:
+        to_pre = plan_trajectory(np.append(q0, c0), np.append(q_pre, c_open), limits5, dt=dt)
+        to_bin = plan_trajectory(retract.q[-1], q_drop, arm.limits, dt=dt)
+    else:
+        q_in = _transit_pose(arm, precut, q_pre, cfg.transit_radius_m)
+        q_out = _transit_pose(arm, retreat_goal, retract.q[-1], cfg.transit_radius_m)
+        to_pre = plan_waypoints(
+            np.append(q0, c0), [np.append(q_in, c_open), np.append(q_pre, c_open)], limits5, dt=dt
+        )
+        to_bin = plan_waypoints(retract.q[-1], [q_out, q_drop], arm.limits, dt=dt)
     segments = (
         Segment("to_precut", to_pre),
         Segment("approach", _with_clipper(approach, c_open)),

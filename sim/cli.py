@@ -18,6 +18,7 @@ from vision.errors import VisionError
 # One explicit list of subcommand modules (no import-time registry magic).
 COMMAND_MODULES: tuple[str, ...] = (
     "sim.commands.scene",
+    "sim.commands.run",
     "sim.commands.vision",
     "sim.commands.campaign",
 )

@@ -48,6 +48,8 @@ PLANT_BUILDERS: dict[str, Callable[[PlantConfig, np.random.Generator], PlantSpec
 
 # Densities [kg/m^3]: a Damask rose bloom weighs a few grams, a litchi fruit ~20 g.
 _DENSITY = {"flower": 300.0, "sepal": 700.0, "peduncle": 1000.0, "fruit": 1050.0, "pedicel": 900.0}
+# Plant stems thinner than this are flexible shoots, thicker ones rigid canes and branches [m].
+SHOOT_RADIUS_M = 0.004
 _WELD_SOLREF = (0.005, 1.0)  # stiff stem: a 100 g cluster sags < 1 mm
 
 
@@ -97,6 +99,13 @@ def _add_defaults(root: mjcf.RootElement) -> None:
     leaf.geom.set_attributes(
         contype=8, conaffinity=0, condim=1, group=1, priority=2,
         solref=[0.2, 1.0], solimp=[0.0001, 0.001, 0.01, 0.5, 2.0], margin=0.0,
+    )  # fmt: skip
+    # Thin shoots (bloom stems, laterals, cane tips) bend out of the clipper's way: a compliant
+    # contact that resists and is counted as damage, but does not stop the arm dead as a cane does.
+    shoot = root.default.add("default", dclass="shoot")
+    shoot.geom.set_attributes(
+        contype=16, conaffinity=0, condim=3, group=0, priority=1, friction=[0.5, 0.01, 0.001],
+        solref=[0.06, 1.0], solimp=[0.05, 0.6, 0.02, 0.5, 2.0],
     )  # fmt: skip
     bloom = root.default.add("default", dclass="bloom")
     bloom.geom.set_attributes(
@@ -225,9 +234,9 @@ def _add_plant(root: mjcf.RootElement, plant: PlantSpec) -> tuple[tuple[str, ...
             attrs["fromto"] = list(g.fromto)
         else:
             attrs["pos"], attrs["quat"] = list(g.pos), list(g.quat)
-        body.add(
-            "geom", name=f"{g.role}_{i}", dclass="leaf" if g.role == "leaf" else "stem", **attrs
-        )
+        thin = g.size[0] < SHOOT_RADIUS_M
+        dclass = "leaf" if g.role == "leaf" else ("shoot" if thin else "stem")
+        body.add("geom", name=f"{g.role}_{i}", dclass=dclass, **attrs)
     bodies, welds = [], []
     for bloom in plant.blooms:
         bodies.append(_add_bloom(root, bloom))

@@ -89,10 +89,15 @@
     </body>
   </worldbody>
 
-  <equality>
-    <!-- One driven joint: the right jaw mirrors the left. -->
-    <joint name="jaw_coupling" joint1="jaw_right" joint2="jaw_left" polycoef="0 1 0 0 0" solref="0.005 1"/>
-  </equality>
+  <tendon>
+    <!-- One driven mean half-gap, the difference free: an adaptive (self-centring) clipper. A
+         stem off the clipper's centre line stops one jaw; the other closes on, so both rubber
+         pads grip it with the same force, as a stem that bends into the jaws would. -->
+    <fixed name="jaw_gap">
+      <joint joint="jaw_left" coef="0.5"/>
+      <joint joint="jaw_right" coef="0.5"/>
+    </fixed>
+  </tendon>
 
   <actuator>
     <!-- Position servos with force limits [N m]; gains give sub-mm steady state with gravity
@@ -101,8 +106,9 @@
     <position name="shoulder_pitch" joint="shoulder_pitch" class="arm" kp="6000" kv="250" forcerange="-150 150"/>
     <position name="elbow_pitch" joint="elbow_pitch" class="arm" kp="3000" kv="100" forcerange="-80 80"/>
     <position name="wrist_pitch" joint="wrist_pitch" class="arm" kp="600" kv="15" forcerange="-25 25"/>
-    <!-- Clipper: half-gap [m], 0 = closed; squeezes with at most 8 N (STACK: 6 N held a 29 g bloom). -->
-    <position name="clipper" joint="jaw_left" class="arm" kp="3000" kv="20" ctrlrange="-0.005 0.035" forcerange="-8 8" inheritrange="0"/>
+    <!-- Clipper: mean half-gap [m], 0 = closed; each jaw squeezes with at most 8 N (the tendon
+         force splits over its two joints; STACK: 6 N held a 29 g bloom). -->
+    <position name="clipper" tendon="jaw_gap" class="arm" kp="6000" kv="40" ctrlrange="-0.005 0.035" forcerange="-16 16" inheritrange="0"/>
   </actuator>
 
   <keyframe>

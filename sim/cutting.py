@@ -1,0 +1,112 @@
+"""The physical cut and the damage count, read from MuJoCo's contacts.
+
+A stem is cut (its weld released) only when both rubber pads of the clipper touch that unit's
+own stem stub near its cut point and the jaws have closed past a threshold: closing on air, on
+a leaf or on the plant's stem below the stub cuts nothing. Nothing here acts on the controller:
+it is the simulator's model of what the blade does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from sim.scene import ARM_PREFIX, Scene
+
+PADS = (f"{ARM_PREFIX}pad_left", f"{ARM_PREFIX}pad_right")
+JAW_JOINTS = (f"{ARM_PREFIX}jaw_left", f"{ARM_PREFIX}jaw_right")
+# Contacts on the stub farther than this from its cut point do not cut it [m].
+CUT_TOLERANCE_M = 0.03
+# The jaws have closed on a stem when the gap between the pads is at most its diameter plus
+# twice this [m].
+CLOSED_MARGIN_M = 0.0025
+# Pad faces sit this far inside the jaw's slide origin (arm.xml: pad at y = 0.004, 3 mm thick).
+PAD_FACE_OFFSET_M = 0.001
+
+
+@dataclass
+class ContactLog:
+    """Plant parts the arm touched (distinct geoms), for the damage figure."""
+
+    leaves: set[int] = field(default_factory=set)
+    stems: set[int] = field(default_factory=set)
+    other_blooms: set[int] = field(default_factory=set)
+
+    def counts(self) -> dict[str, int]:
+        """Distinct plant geoms touched by the arm, by kind."""
+        return {
+            "leaves_touched": len(self.leaves),
+            "stems_touched": len(self.stems),
+            "other_blooms_touched": len(self.other_blooms),
+        }
+
+
+class Cutter:
+    """Geom ids and rules of cutting for one compiled scene."""
+
+    def __init__(self, model: mujoco.MjModel, scene: Scene) -> None:
+        self.pads = np.array([model.geom(n).id for n in PADS])
+        self.jaw_qpos = np.array([model.jnt_qposadr[model.joint(j).id] for j in JAW_JOINTS])
+        arm_bodies = [b for b in range(model.nbody) if model.body(b).name.startswith(ARM_PREFIX)]
+        self.arm_geom = np.isin(model.geom_bodyid, arm_bodies)
+        plant = model.body("plant").id
+        self.plant_geom = model.geom_bodyid == plant
+        self.leaf_geom = self.plant_geom & (model.geom_contype == 8)
+        self.bloom_of_geom = np.full(model.ngeom, -1)
+        self.stub_of_geom = np.full(model.ngeom, -1)
+        self.stem_radius = np.zeros(len(scene.bloom_bodies))
+        self.cut_site = np.zeros(len(scene.bloom_bodies), dtype=int)
+        self.weld = np.zeros(len(scene.bloom_bodies), dtype=int)
+        for i, (body, weld) in enumerate(zip(scene.bloom_bodies, scene.welds, strict=True)):
+            gids = np.flatnonzero(model.geom_bodyid == model.body(body).id)
+            self.bloom_of_geom[gids] = i
+            stub = [g for g in gids if "_peduncle_" in model.geom(g).name]
+            self.stub_of_geom[stub] = i
+            self.stem_radius[i] = float(model.geom_size[stub[0], 0])
+            self.cut_site[i] = model.site(f"{body}_cut").id
+            self.weld[i] = model.equality(weld).id
+
+    def _contacts(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(arm geom, other geom, position) of every contact that involves the arm."""
+        n = data.ncon
+        if n == 0:
+            return np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3))
+        g = data.contact.geom[:n]
+        pos = data.contact.pos[:n]
+        a1, a2 = self.arm_geom[g[:, 0]], self.arm_geom[g[:, 1]]
+        keep = a1 ^ a2
+        arm = np.where(a1, g[:, 0], g[:, 1])[keep]
+        other = np.where(a1, g[:, 1], g[:, 0])[keep]
+        return arm, other, pos[keep]
+
+    def step(self, data: mujoco.MjData, target: int | None, log: ContactLog) -> list[int]:
+        """Record damage contacts and cut every stem the jaws have closed on; return the cut ones.
+
+        Args:
+            data: The current state (after mj_step).
+            target: The bloom being harvested (its contacts are not damage), or None.
+            log: Where damage contacts are recorded.
+        """
+        arm, other, pos = self._contacts(data)
+        if arm.size == 0:
+            return []
+        bloom = self.bloom_of_geom[other]
+        log.leaves.update(other[self.leaf_geom[other]].tolist())
+        log.stems.update(other[self.plant_geom[other] & ~self.leaf_geom[other]].tolist())
+        log.other_blooms.update(other[(bloom >= 0) & (bloom != target)].tolist())
+        cut: list[int] = []
+        stub = self.stub_of_geom[other]
+        gap = float(data.qpos[self.jaw_qpos].sum()) + 2.0 * PAD_FACE_OFFSET_M
+        for i in np.unique(stub[stub >= 0]):
+            if not data.eq_active[self.weld[i]]:
+                continue
+            on = stub == i
+            near = np.linalg.norm(pos[on] - data.site_xpos[self.cut_site[i]], axis=1)
+            pads = set(arm[on][near <= CUT_TOLERANCE_M].tolist())
+            closed = gap <= 2.0 * (self.stem_radius[i] + CLOSED_MARGIN_M)
+            if closed and pads >= set(self.pads.tolist()):
+                data.eq_active[self.weld[i]] = False
+                cut.append(int(i))
+        return cut

@@ -1,0 +1,550 @@
+"""One harvest episode: perceive, plan, cut, hold, drop, score.
+
+Description: build the scene of a scenario and seed, let it settle, render the rig's cameras
+with the scenario's image noise, localise the blooms from the images and rig alone, plan each
+harvest with the robot package and execute it in MuJoCo at the physics rate, the servos
+tracking the trajectories. Re-perceive after each harvest. Scripted events (light, camera
+knocked out of calibration) happen at their times.
+Randomizations: those of the scene (see sim.scenario.Scenario), the sensor noise per image.
+Success conditions: a unit is harvested when its stem was cut by the jaws (sim.cutting) and it
+lies in the bin at the end. Ground truth scores; it never acts.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import mujoco
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial.transform import Rotation
+
+from robot import (
+    Arm,
+    HarvestConfig,
+    HarvestPlan,
+    PlanningError,
+    RobotError,
+    order_targets,
+    plan_harvest,
+    solve_ik,
+)
+from robot.arm import servo_ctrl
+from sim.cutting import ContactLog, Cutter
+from sim.errors import HarvestError
+from sim.render import SceneRenderer, apply_noise, rig_from_model
+from sim.results import BloomResult, EpisodeResult, summarise
+from sim.scenario import CameraShiftEvent, LightEvent, Scenario
+from sim.scene import ARM_PREFIX, BIN_PREFIX, OVERVIEW_CAMERA, Scene, build_scene
+from sim.seeding import streams
+from sim.snapshot import settle
+from sim.targets import HarvestTarget, harvest_targets
+from sim.truth import BloomTruth, scene_truth
+from vision.camera import Rig
+from vision.pipeline import Localization, run_pipeline
+
+ARM_ACTUATORS = tuple(
+    f"{ARM_PREFIX}{n}" for n in ("base_yaw", "shoulder_pitch", "elbow_pitch", "wrist_pitch")
+)
+CLIPPER_ACTUATOR = f"{ARM_PREFIX}clipper"
+# The cut point opens this high above the bin's floor centre: blooms hang below the jaws [m].
+DROP_HEIGHT_M = 0.42
+# A target within this of an already attempted one is the same unit seen again [m].
+SAME_UNIT_M = 0.04
+# Time given at the end for dropped blooms to come to rest [s].
+FINAL_SETTLE_S = 0.6
+# Moves to and from the plant pass through a folded pose 0.25 m from the yaw axis: the shrub's
+# front face stands >= 0.3 m away (distance 0.62 m - canopy radius 0.25 m - leaves).
+HARVEST_CONFIG = HarvestConfig(transit_radius_m=0.25)
+VIDEO_FPS = 20
+VIDEO_SIZE = (480, 360)
+
+
+@dataclass
+class _Attempt:
+    target: HarvestTarget
+    start_s: float
+    end_s: float | None = None
+    cut: list[int] = field(default_factory=list)
+    failure: str | None = None  # unreachable / error, decided while acting
+
+
+@dataclass
+class _World:
+    """The running simulation: model, state and what acts on it."""
+
+    scene: Scene
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    arm: Arm
+    cutter: Cutter
+    log: ContactLog
+    rig: Rig  # the calibration, as measured before the episode
+    renderer: SceneRenderer
+    noise_rng: np.random.Generator
+    T_world_arm: tuple[np.ndarray, np.ndarray]  # rotation, translation of the arm base
+    arm_qpos: np.ndarray
+    arm_dof: np.ndarray
+    act: np.ndarray
+    clipper_act: int
+    events: list[CameraShiftEvent | LightEvent]
+    key_light: int
+    base_light: np.ndarray
+    video: list[np.ndarray] | None
+    video_renderer: SceneRenderer | None
+    next_frame_s: float = 0.0
+    truth0: list[BloomTruth] = field(default_factory=list)  # for scoring only
+    wall: dict[str, float] = field(
+        default_factory=lambda: {"physics": 0.0, "rendering": 0.0, "vision": 0.0, "planning": 0.0}
+    )
+
+    def to_arm(self, p_world: np.ndarray) -> np.ndarray:
+        R, t = self.T_world_arm
+        return R.T @ (np.asarray(p_world, dtype=float) - t)
+
+    def q(self) -> np.ndarray:
+        return self.data.qpos[self.arm_qpos].copy()
+
+
+def _apply_events(w: _World) -> None:
+    """Apply scripted events whose time has come (physical changes; rig.json stays as it was)."""
+    while w.events and w.events[0].time_s <= w.data.time + 1e-9:
+        ev = w.events.pop(0)
+        if isinstance(ev, LightEvent):
+            w.model.light_diffuse[w.key_light] = (
+                w.base_light * ev.intensity / max(float(w.base_light.max()), 1e-9)
+            )
+        else:
+            cam = w.model.camera(w.scene.rig_cameras[ev.camera]).id
+            w.model.cam_pos[cam] += np.array(ev.translation_mm) * 1e-3
+            rot = Rotation.from_euler("xyz", ev.rotation_deg, degrees=True)
+            x, y, z, s = (Rotation.from_quat(np.roll(w.model.cam_quat[cam], -1)) * rot).as_quat()
+            w.model.cam_quat[cam] = (s, x, y, z)
+
+
+def _grab_frame(w: _World) -> None:
+    if w.video is None or w.video_renderer is None or w.data.time + 1e-9 < w.next_frame_s:
+        return
+    t0 = time.perf_counter()
+    w.video.append(w.video_renderer.rgb(w.data, OVERVIEW_CAMERA))
+    w.next_frame_s += 1.0 / VIDEO_FPS
+    w.wall["rendering"] += time.perf_counter() - t0
+
+
+def _check_state(w: _World) -> None:
+    if not np.all(np.isfinite(w.data.qpos)) or not np.all(np.isfinite(w.data.qvel)):
+        raise HarvestError(f"non-finite state at t = {w.data.time:.3f} s")
+    bad = [mujoco.mjtWarning(i).name for i, n in enumerate(w.data.warning.number) if n]
+    if bad:
+        raise HarvestError(f"MuJoCo warning {', '.join(bad)} at t = {w.data.time:.3f} s")
+
+
+def _step(w: _World, target: int | None, cuts: list[int]) -> None:
+    t0 = time.perf_counter()
+    mujoco.mj_step(w.model, w.data)
+    cuts.extend(w.cutter.step(w.data, target, w.log))
+    w.wall["physics"] += time.perf_counter() - t0
+    _apply_events(w)
+    _grab_frame(w)
+
+
+def _perceive(w: _World, crop: str, scenario: Scenario) -> tuple[Localization, list[np.ndarray]]:
+    """Render the rig's cameras (with noise) and run the vision pipeline on them."""
+    t0 = time.perf_counter()
+    images: list[np.ndarray] = [
+        cv2.cvtColor(
+            apply_noise(w.renderer.rgb(w.data, cam), scenario.noise, w.noise_rng),
+            cv2.COLOR_RGB2BGR,
+        )
+        for cam in w.scene.rig_cameras
+    ]
+    t1 = time.perf_counter()
+    loc = run_pipeline(images, w.rig, crop)  # type: ignore[arg-type]
+    w.wall["rendering"] += t1 - t0
+    w.wall["vision"] += time.perf_counter() - t1
+    return loc, images
+
+
+def _execute(w: _World, plan: HarvestPlan, time_limit_s: float) -> tuple[list[int], bool]:
+    """Run a plan's segments in MuJoCo; return the stems cut and whether it ran to the end."""
+    cuts: list[int] = []
+    t0 = time.perf_counter()
+    trajs = [s.trajectory for s in plan.segments]
+    ctrls = [servo_ctrl(w.arm, tr.q[:, :4], tr.qd[:, :4], tr.qdd[:, :4]) for tr in trajs]
+    w.wall["planning"] += time.perf_counter() - t0
+    for tr, ctrl in zip(trajs, ctrls, strict=True):
+        for k in range(1, len(tr.t)):  # sample 0 repeats the previous segment's last sample
+            if w.data.time >= time_limit_s:
+                return cuts, False
+            w.data.ctrl[w.act] = ctrl[k]
+            w.data.ctrl[w.clipper_act] = tr.q[k, 4]
+            _step(w, None, cuts)
+        _check_state(w)
+    return cuts, True
+
+
+def _hold(w: _World, seconds: float) -> list[int]:
+    cuts: list[int] = []
+    for _ in range(round(seconds / w.model.opt.timestep)):
+        _step(w, None, cuts)
+    return cuts
+
+
+def _in_bin(model: mujoco.MjModel, data: mujoco.MjData, p: np.ndarray) -> bool:
+    site = model.site(f"{BIN_PREFIX}inside").id
+    local = data.site_xmat[site].reshape(3, 3).T @ (p - data.site_xpos[site])
+    return bool(np.all(np.abs(local) <= model.site_size[site]))
+
+
+def _bin_drop_world(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """Where the cut point opens over the bin (world frame) [m]."""
+    site = model.site(f"{BIN_PREFIX}inside").id
+    p = data.site_xpos[site].copy()
+    p[2] = p[2] - model.site_size[site][2] + DROP_HEIGHT_M
+    return p
+
+
+def _park_pose(
+    arm: Arm, model: mujoco.MjModel, data: mujoco.MjData, T: tuple[np.ndarray, np.ndarray]
+) -> np.ndarray:
+    R, t = T
+    res = solve_ik(arm, R.T @ (_bin_drop_world(model, data) - t), pitch=0.0)
+    if not res.success:
+        raise HarvestError(f"the drop pose over the bin is unreachable: {res.reason}")
+    return res.q
+
+
+def _setup(scenario: Scenario, seed: int, video: bool) -> _World:
+    scene = build_scene(scenario, seed)
+    model = scene.compile()
+    data = mujoco.MjData(model)
+    arm = Arm.load()
+    arm_joints = [f"{ARM_PREFIX}{n}" for n in arm.joint_names]
+    arm_qpos = np.array([model.jnt_qposadr[model.joint(j).id] for j in arm_joints])
+    arm_dof = np.array([model.jnt_dofadr[model.joint(j).id] for j in arm_joints])
+    act = np.array([model.actuator(a).id for a in ARM_ACTUATORS])
+    clipper_act = model.actuator(CLIPPER_ACTUATOR).id
+    mujoco.mj_forward(model, data)
+    base = model.body(f"{ARM_PREFIX}base").id
+    T = (data.xmat[base].reshape(3, 3).copy(), data.xpos[base].copy())
+    # Start parked over the bin, jaws open: out of the cameras' view of the plant, and the pose
+    # every harvest ends in, so that every perception sees the plant unobstructed.
+    park = _park_pose(arm, model, data, T)
+    data.qpos[arm_qpos] = park
+    data.ctrl[act] = park
+    data.ctrl[clipper_act] = arm.clipper.open
+    settle(model, data, scenario.episode.settle_s)
+    cams = scenario.cameras
+    renderer = SceneRenderer(model, cams.width, cams.height, shadows=cams.shadows)
+    rig = rig_from_model(model, data, scene.rig_cameras, cams.width, cams.height)
+    key_light = model.light("sun").id
+    video_renderer = SceneRenderer(model, *VIDEO_SIZE, shadows=False) if video else None
+    return _World(
+        scene=scene,
+        model=model,
+        data=data,
+        arm=arm,
+        cutter=Cutter(model, scene),
+        log=ContactLog(),
+        rig=rig,
+        renderer=renderer,
+        noise_rng=streams(seed)["noise"],
+        T_world_arm=T,
+        arm_qpos=arm_qpos,
+        arm_dof=arm_dof,
+        act=act,
+        clipper_act=clipper_act,
+        events=sorted(scenario.events, key=lambda e: e.time_s),
+        key_light=key_light,
+        base_light=model.light_diffuse[key_light].copy(),
+        video=[] if video else None,
+        video_renderer=video_renderer,
+    )
+
+
+def _associate(truth: list[BloomTruth], points: list[np.ndarray], crop: str) -> dict[int, int]:
+    """Truth index -> estimate index, one to one, within a gate (scoring only)."""
+    if not truth or not points:
+        return {}
+    T = np.array([t.position for t in truth])
+    P = np.array(points)
+    gate = np.array(
+        [max(0.04, 1.5 * t.radius) + (0.02 if crop == "litchi" else 0.0) for t in truth]
+    )
+    cost = np.linalg.norm(T[:, None, :] - P[None, :, :], axis=2)
+    big = 1e6
+    rows, cols = linear_sum_assignment(np.where(cost <= gate[:, None], cost, big))
+    return {int(r): int(c) for r, c in zip(rows, cols, strict=True) if cost[r, c] <= gate[r]}
+
+
+def _detected(truth: list[BloomTruth], loc: Localization, rig: Rig) -> list[bool]:
+    """Whether some camera's segmentation has a region on each unit (scoring only)."""
+    out = []
+    for t in truth:
+        pts = [np.array(p) for p in t.fruit_positions] or [np.array(t.position)]
+        hit = False
+        for cam, seg in zip(rig.cameras, loc.segmentations, strict=True):
+            for p in pts:
+                uv = cam.project(p[None])[0]
+                for r in seg.regions:
+                    x0, y0, x1, y1 = r.bbox
+                    if x0 - 2 <= uv[0] <= x1 + 2 and y0 - 2 <= uv[1] <= y1 + 2:
+                        hit = True
+        out.append(hit)
+    return out
+
+
+# Estimates farther than this from the truth are called mislocalised when the cut missed [m].
+MISLOCALISED_MM = 15.0
+
+
+def _score(
+    w: _World,
+    scenario: Scenario,
+    first: Localization,
+    first_targets: list[HarvestTarget],
+    attempts: list[_Attempt],
+    timed_out: bool,
+    error: str | None,
+) -> tuple[list[BloomResult], int, int]:
+    truth = scene_truth(w.model, w.data, w.scene, None)
+    initial = w.truth0
+    crop = scenario.crop
+    # Association against the initial scene (where the units were when first seen).
+    est_points = [np.array(a.target.position) for a in attempts]
+    first_points = [np.array(t.position) for t in first_targets]
+    by_attempt = _associate(initial, est_points, crop)
+    by_first = _associate(initial, first_points, crop)
+    detected = _detected(initial, first, w.rig)
+    cut_by = {i: a for a in attempts for i in a.cut}
+    results = []
+    for i, (t0, t1) in enumerate(zip(initial, truth, strict=True)):
+        a = attempts[by_attempt[i]] if i in by_attempt else None
+        est = (
+            np.array(a.target.position)
+            if a
+            else (first_points[by_first[i]] if i in by_first else None)
+        )
+        cut = not bool(w.data.eq_active[w.cutter.weld[i]])
+        in_bin = cut and _in_bin(w.model, w.data, np.array(t1.position))
+        err = float(np.linalg.norm(est - np.array(t0.position)) * 1e3) if est is not None else None
+        matched = est is not None
+        failure = None
+        if not (cut and in_bin):
+            if a is not None and a.failure is not None:
+                failure = a.failure
+            elif cut:
+                failure = "dropped"
+            elif a is not None and a.end_s is not None:
+                failure = (
+                    "mislocalised" if err is not None and err > MISLOCALISED_MM else "missed_cut"
+                )
+            elif a is not None or (matched and (timed_out or error)):
+                failure = "error" if error else "timeout"
+            elif matched:
+                failure = "timeout" if timed_out else "unreachable"
+            else:
+                failure = "unmatched" if detected[i] else "not_detected"
+        owner = cut_by.get(i)
+        cycle = (
+            round(owner.end_s - owner.start_s, 4)
+            if owner is not None and owner.end_s is not None and cut and in_bin
+            else None
+        )
+        results.append(
+            BloomResult(
+                id=t0.id,
+                true_position=t0.position,
+                estimated_position=tuple(round(float(x), 6) for x in est)
+                if est is not None
+                else None,  # type: ignore[arg-type]
+                error_mm=round(err, 3) if err is not None else None,
+                detected=detected[i] or matched,
+                matched=matched,
+                attempted=a is not None,
+                cut=cut,
+                in_bin=in_bin,
+                failure=failure,
+                cycle_time_s=cycle,
+            )
+        )
+    false_targets = len(first_points) - len(by_first)
+    target_of = {by_attempt[i]: i for i in by_attempt}
+    knocked = sum(1 for k, a in enumerate(attempts) for i in a.cut if target_of.get(k) != i)
+    return results, false_targets, knocked
+
+
+def _rounded(v: np.ndarray | None) -> tuple[float, float, float] | None:
+    if v is None:
+        return None
+    return (round(float(v[0]), 6), round(float(v[1]), 6), round(float(v[2]), 6))
+
+
+ProgressFn = Callable[[int, int, str], None]
+
+
+def run_episode(
+    scenario: Scenario,
+    seed: int,
+    out: Path | None = None,
+    video: bool = False,
+    progress: ProgressFn | None = None,
+) -> EpisodeResult:
+    """Run one harvest episode and score it.
+
+    Args:
+        scenario: The scenario (validated).
+        seed: The seed of the scene, lighting and noise.
+        out: Where to write overlay PNGs and, with `video`, episode.mp4 (None: nowhere).
+        video: Record the overview camera.
+        progress: Called as progress(done, total, message) after each attempt.
+
+    Returns:
+        The result; a failure inside the episode is recorded in it, not raised.
+    """
+    wall0 = time.perf_counter()
+    w = _setup(scenario, seed, video)
+    try:
+        return _run(w, scenario, seed, out, progress, wall0)
+    finally:
+        w.renderer.close()
+        if w.video_renderer is not None:
+            w.video_renderer.close()
+
+
+def _drop_position(w: _World) -> np.ndarray:
+    return w.to_arm(_bin_drop_world(w.model, w.data))
+
+
+def _run(
+    w: _World,
+    scenario: Scenario,
+    seed: int,
+    out: Path | None,
+    progress: ProgressFn | None,
+    wall0: float,
+) -> EpisodeResult:
+    crop = scenario.crop
+    limit = scenario.episode.time_limit_s
+    harvester = tuple(float(x) for x in w.T_world_arm[1])
+    w.truth0 = scene_truth(w.model, w.data, w.scene, None)
+    first, images = _perceive(w, crop, scenario)
+    first_targets = harvest_targets(first.targets, crop, scenario.plant, harvester)
+    if out is not None:
+        _write_overlays(out, images, w.rig, first)
+    pending = list(first_targets)
+    attempts: list[_Attempt] = []
+    tried: list[np.ndarray] = []
+    drop = _drop_position(w)
+    timed_out = False
+    error: str | None = None
+    try:
+        while pending:
+            if w.data.time >= limit:
+                timed_out = True
+                break
+            t0 = time.perf_counter()
+            cut_now = w.to_arm(w.data.site_xpos[w.model.site(f"{ARM_PREFIX}cut_point").id])
+            order = order_targets([w.to_arm(np.array(t.cut)) for t in pending], start=cut_now)
+            target = pending.pop(order[0])
+            tried.append(np.array(target.position))
+            attempt = _Attempt(target=target, start_s=float(w.data.time))
+            attempts.append(attempt)
+            try:
+                plan = plan_harvest(
+                    w.arm,
+                    w.q(),
+                    w.to_arm(np.array(target.cut)),
+                    drop,
+                    clipper_start=float(w.data.ctrl[w.clipper_act]),
+                    config=HARVEST_CONFIG,
+                )
+            except (PlanningError, RobotError):
+                attempt.failure = "unreachable"
+                w.wall["planning"] += time.perf_counter() - t0
+                continue
+            w.wall["planning"] += time.perf_counter() - t0
+            cuts, finished = _execute(w, plan, limit)
+            attempt.cut = cuts
+            if not finished:
+                timed_out = True
+                break
+            attempt.end_s = float(w.data.time)
+            if progress is not None:
+                progress(len(attempts), len(attempts) + len(pending), target_label(attempt))
+            # The scene changed: look again, keep what is new (not a unit already tried).
+            loc, _ = _perceive(w, crop, scenario)
+            fresh = harvest_targets(loc.targets, crop, scenario.plant, harvester)
+            pending = [
+                t
+                for t in fresh
+                if all(np.linalg.norm(np.array(t.position) - p) > SAME_UNIT_M for p in tried)
+            ]
+        cuts = _hold(w, FINAL_SETTLE_S)
+        if attempts:
+            attempts[-1].cut += cuts
+    except HarvestError as exc:
+        error = str(exc)
+    except Exception:  # an episode never takes the run down with it
+        error = traceback.format_exc(limit=4)
+    if error is not None and attempts and attempts[-1].end_s is None:
+        attempts[-1].failure = "error"
+    blooms, false_targets, knocked = _score(
+        w, scenario, first, first_targets, attempts, timed_out, error
+    )
+    wall = dict(w.wall)
+    wall["other"] = max(0.0, time.perf_counter() - wall0 - sum(wall.values()))
+    summary = summarise(
+        blooms, false_targets, knocked, float(w.data.time), w.log.counts(),
+        {f"{k}": v for k, v in wall.items()},
+    )  # fmt: skip
+    if out is not None and w.video is not None:
+        write_video(out / "episode.mp4", w.video)
+    return EpisodeResult(
+        scenario=scenario.to_dict(), seed=seed, blooms=tuple(blooms), summary=summary, error=error
+    )
+
+
+def target_label(a: _Attempt) -> str:
+    """A short progress message for an attempt."""
+    return "cut" if a.cut else "missed"
+
+
+def _write_overlays(out: Path, images: list[np.ndarray], rig: Rig, loc: Localization) -> None:
+    from vision.overlay import draw_localization
+
+    out.mkdir(parents=True, exist_ok=True)
+    pixels = [list(zip(t.cameras, t.pixels, strict=True)) for t in loc.targets]
+    drawn = draw_localization(images, rig.cameras, loc.segmentations, pixels)
+    for name, img in zip(rig.names, drawn, strict=True):
+        cv2.imwrite(str(out / f"overlay_{name}.png"), img)
+
+
+def write_video(path: Path, frames: list[np.ndarray]) -> None:
+    """Frames (RGB) as an MP4 at VIDEO_FPS."""
+    if not frames:
+        return
+    h, w = frames[0].shape[:2]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"mp4v"), VIDEO_FPS, (w, h))
+    try:
+        for f in frames:
+            writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+    finally:
+        writer.release()
+
+
+def success_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a success rate k / n."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))

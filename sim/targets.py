@@ -1,0 +1,135 @@
+"""From vision targets to harvest targets: where to cut, estimated from the images alone.
+
+A rose target is one bloom; its stem is cut below the flower, where the stem joins the sepals
+(rose paper), so the cut point is estimated a fixed distance below the bloom's centre. A litchi
+target is one fruit; fruit are grouped into clusters (single linkage), and the fruit-bearing twig
+is cut above the cluster (litchi paper). The offsets are the harvester's prior knowledge of the
+crop (the scenario's nominal bloom size), never the plant's true geometry.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.cluster.hierarchy import fcluster, linkage
+
+from sim.plants.litchi import CUT_ABOVE_CLUSTER_M
+from sim.plants.rose import CUT_BELOW_RECEPTACLE_M
+from sim.scenario import PlantConfig
+from vision.pipeline import Target
+
+# Fruit closer than this belong to one cluster [m] (neighbouring fruit touch: ~2 radii apart).
+CLUSTER_LINK_M = 0.05
+# The stub of rose stem held by the jaws spans about 5 cm above the cut point; aiming a little
+# above the nominal cut point centres the jaws on it.
+ROSE_AIM_ABOVE_CUT_M = 0.008
+# Cameras see the near side of a unit: a rose's stem runs down and away from the tilted head,
+# a litchi's twig rises above the cluster's middle, behind the fruit in view. The cut point is
+# sent this much farther from the harvester, horizontally [m].
+DEPTH_BIAS_M = {"rose": 0.01, "litchi": 0.012}
+
+
+@dataclass(frozen=True)
+class HarvestTarget:
+    """One harvestable unit as the harvester sees it (world frame, metres).
+
+    Attributes:
+        position: Estimated centre of the bloom (cluster) [m].
+        cut: Where the clipper's cut point is sent [m].
+        members: Indices of the vision targets it was made from.
+        cameras: Cameras that saw it (union over its members).
+        reprojection_error_px: Largest reprojection error among its members [px].
+    """
+
+    position: tuple[float, float, float]
+    cut: tuple[float, float, float]
+    members: tuple[int, ...]
+    cameras: tuple[int, ...]
+    reprojection_error_px: float
+
+
+def _vec(v: np.ndarray) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def rose_targets(targets: Sequence[Target], plant: PlantConfig) -> list[HarvestTarget]:
+    """One harvest target per bloom: the cut point below the bloom centre (stems stand upright)."""
+    r = float(np.mean(plant.bloom_radius_m))
+    # Bloom centre -> receptacle -> cut point, as the rose is built (sim/plants/rose.py):
+    # receptacle at 0.5 r below the centre, 0.28 r tall, cut 3 cm below it.
+    drop = 0.78 * r + CUT_BELOW_RECEPTACLE_M - ROSE_AIM_ABOVE_CUT_M
+    out = []
+    for i, t in enumerate(targets):
+        p = np.asarray(t.position, dtype=float)
+        out.append(
+            HarvestTarget(
+                position=_vec(p),
+                cut=_vec(p - np.array([0.0, 0.0, drop])),
+                members=(i,),
+                cameras=tuple(t.cameras),
+                reprojection_error_px=float(t.reprojection_error_px),
+            )
+        )
+    return out
+
+
+def litchi_targets(targets: Sequence[Target], plant: PlantConfig) -> list[HarvestTarget]:
+    """Fruit grouped into clusters; the twig is cut above the cluster's highest fruit."""
+    if not targets:
+        return []
+    pts = np.array([t.position for t in targets], dtype=float)
+    labels = (
+        fcluster(linkage(pts, method="single"), CLUSTER_LINK_M, criterion="distance")
+        if len(pts) > 1
+        else np.ones(1, dtype=int)
+    )
+    r = float(np.mean(plant.bloom_radius_m))
+    out = []
+    for label in sorted(set(labels.tolist())):
+        idx = np.flatnonzero(labels == label)
+        members = pts[idx]
+        centre = members.mean(axis=0)
+        # Rachis top 12 mm above the highest fruit's top, the cut 4 cm above (litchi.py).
+        top = members[:, 2].max() + r + 0.012
+        cut = np.array([centre[0], centre[1], top + CUT_ABOVE_CLUSTER_M])
+        cams = sorted({c for i in idx for c in targets[int(i)].cameras})
+        out.append(
+            HarvestTarget(
+                position=_vec(centre),
+                cut=_vec(cut),
+                members=tuple(int(i) for i in idx),
+                cameras=tuple(cams),
+                reprojection_error_px=max(
+                    float(targets[int(i)].reprojection_error_px) for i in idx
+                ),
+            )
+        )
+    return out
+
+
+def _deeper(t: HarvestTarget, origin: np.ndarray, bias: float) -> HarvestTarget:
+    cut = np.array(t.cut)
+    away = (cut - origin) * np.array([1.0, 1.0, 0.0])
+    norm = float(np.linalg.norm(away))
+    if norm < 1e-6:
+        return t
+    return HarvestTarget(t.position, _vec(cut + bias * away / norm), t.members, t.cameras,
+                         t.reprojection_error_px)  # fmt: skip
+
+
+def harvest_targets(
+    targets: Sequence[Target], crop: str, plant: PlantConfig, harvester_xyz: Sequence[float]
+) -> list[HarvestTarget]:
+    """Harvest targets of a crop from the vision pipeline's targets.
+
+    Args:
+        targets: The vision pipeline's targets (world frame).
+        crop: "rose" or "litchi".
+        plant: The scenario's plant section (nominal bloom size: the harvester's prior).
+        harvester_xyz: Where the arm base stands (world frame) [m].
+    """
+    units = (rose_targets if crop == "rose" else litchi_targets)(targets, plant)
+    origin = np.asarray(harvester_xyz, dtype=float)
+    return [_deeper(t, origin, DEPTH_BIAS_M[crop]) for t in units]
