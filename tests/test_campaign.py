@@ -74,7 +74,8 @@ def fake_episode(
     for i in range(scenario.plant.blooms):
         ok = (seed + i) % 3 != 0
         blooms.append({
-            "id": f"bloom_{i}", "true_position": [0.6, 0.0, 0.7], "estimated_position": [0.6, 0.0, 0.7],
+            "id": f"bloom_{i}", "true_position": [0.6, 0.0, 0.7],
+            "estimated_position": [0.6, 0.0, 0.7],
             "error_mm": float(seed + i), "detected": True, "matched": ok or i % 2 == 0,
             "attempted": True, "cut": ok, "in_bin": ok, "failure": None if ok else "missed_cut",
             "cycle_time_s": 4.0 if ok else None,
