@@ -20,15 +20,21 @@ from vision.synthetic import line_rig, make_scene, render_rig
 
 def _disc(centre: np.ndarray, radius: float) -> Region:
     r = int(np.ceil(radius)) + 1
-    cu, cv = int(round(centre[0])), int(round(centre[1]))
+    cu, cv = round(float(centre[0])), round(float(centre[1]))
     yy, xx = np.mgrid[cv - r : cv + r + 1, cu - r : cu + r + 1]
     mask = (xx - centre[0]) ** 2 + (yy - centre[1]) ** 2 <= radius**2
     return Region(np.asarray(centre, float), (cu - r, cv - r, cu + r + 1, cv + r + 1),
                   int(mask.sum()), mask, float(radius))  # fmt: skip
 
 
-def _segs(rig: Rig, X: np.ndarray, rng: np.random.Generator, noise_px: float,
-          radius_m: float = 0.03, drop: dict[int, set[int]] | None = None) -> list[Segmentation]:  # fmt: skip
+def _segs(
+    rig: Rig,
+    X: np.ndarray,
+    rng: np.random.Generator,
+    noise_px: float,
+    radius_m: float = 0.03,
+    drop: dict[int, set[int]] | None = None,
+) -> list[Segmentation]:
     """Per camera, one disc region per visible point (order shuffled); point ids in .area order."""
     segs = []
     for c, cam in enumerate(rig.cameras):

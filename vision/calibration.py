@@ -238,7 +238,7 @@ class Rectification:
 def stereo_rectify(cam_a: Camera, cam_b: Camera, alpha: float = 0.0) -> Rectification:
     """Rectify a calibrated pair so that epipolar lines are image rows (cv2.stereoRectify)."""
     R = cam_b.R @ cam_a.R.T
-    T = cam_b.t - R @ cam_a.t
+    T = (cam_b.t - R @ cam_a.t).reshape(3, 1)
     R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
         cam_a.K.copy(),
         cam_a.dist.copy(),

@@ -19,9 +19,14 @@ from vision.match import Match, get_matcher, refine_match
 from vision.segment import SEGMENTERS, Segmentation, U8Array
 from vision.triangulate import triangulate
 
-# The default matching method per crop: the best as measured on rendered scenes (recall,
-# precision, 3D error; see docs/vision.md and scripts/bench_vision.py).
-DEFAULT_METHOD: Mapping[str, str] = {"rose": "epipolar", "litchi": "epipolar"}
+# The default matching method per crop, for a stereo pair and for three or more cameras: the
+# best as measured on rendered scenes (recall, precision, 3D error; docs/vision.md,
+# scripts/bench_vision.py). With 4 cameras the multi-camera matcher found 78 % of the rose
+# blooms against 53 % for the pairwise epipolar matcher; on pairs the epipolar matcher led.
+DEFAULT_METHOD: Mapping[str, tuple[str, str]] = {
+    "rose": ("epipolar", "multi"),
+    "litchi": ("epipolar", "multi"),
+}
 
 
 @dataclass(frozen=True)
@@ -101,11 +106,11 @@ class Localization:
     method: str
 
 
-def resolve_method(crop: str, method: str | None) -> str:
+def resolve_method(crop: str, method: str | None, n_cameras: int = 2) -> str:
     """The matching method for a crop (its measured default when `method` is None)."""
     if crop not in SEGMENTERS:
         raise VisionError(f"unknown crop {crop!r} (choose from: {', '.join(SEGMENTERS)})")
-    m = DEFAULT_METHOD[crop] if method is None else method
+    m = DEFAULT_METHOD[crop][0 if n_cameras <= 2 else 1] if method is None else method
     get_matcher(m)  # raises with the valid names
     return m
 
@@ -127,7 +132,7 @@ def run_pipeline(
         params: Post-triangulation checks.
     """
     p = params or PipelineParams()
-    m = resolve_method(crop, method)
+    m = resolve_method(crop, method, len(rig))
     if len(rig) < 2:
         raise VisionError("localize needs a rig of at least two cameras")
     rig.check_images(images)

@@ -210,21 +210,23 @@ def _split_component(mask: U8Array, p: SplitParams) -> list[BoolArray]:
     markers = _split_markers(padded, dist, p)
     if len(markers) <= 1:
         return [mask > 0]
-    # dilation back to the original shape: watershed from the surviving cores over -distance
-    lab = np.zeros(padded.shape, np.int32)
-    for i, m in enumerate(markers, start=1):
-        lab[m] = i
-    lab[padded == 0] = len(markers) + 1  # background marker
-    relief = cv2.normalize(-dist, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    cv2.watershed(cv2.merge([relief, relief, relief]), lab)
-    lab = lab[1:-1, 1:-1]
+    # dilation back to the original shape: every mask pixel joins the nearest surviving core,
+    # i.e. the cores are dilated as many times as they were eroded (rose paper), in one pass
+    cores = np.zeros(padded.shape, np.uint8)
+    for m in markers:
+        cores[m] = 1
+    _, nearest = cv2.distanceTransformWithLabels(
+        np.where(cores > 0, 0, 255).astype(np.uint8), cv2.DIST_L2, 5,
+        labelType=cv2.DIST_LABEL_CCOMP,
+    )  # fmt: skip
+    labels = [int(nearest[m].flat[0]) for m in markers]  # a core is one zero component
+    nearest = nearest[1:-1, 1:-1]
     inside = mask > 0
     parts = []
-    for i in range(1, len(markers) + 1):
-        pm = (lab == i) & inside
+    for label in labels:
+        pm = (nearest == label) & inside
         if pm.any():
             parts.append(pm)
-    # watershed lines (-1) inside the mask: give them to the nearest part by a 3x3 dilation
     return parts
 
 
@@ -327,13 +329,15 @@ def normalize_illumination(image: U8Array, wavelet: str = "haar", level: int = 4
     return np.asarray(np.clip(out, 0, 255), dtype=np.uint8)
 
 
-def _kmeans(X: FloatArray, k: int, iterations: int) -> FloatArray:
-    """Deterministic Lloyd K-means (robust farthest-point start). Returns (k, d) centres."""
+def _kmeans(X: FloatArray, k: int, iterations: int, seeds: FloatArray | None = None) -> FloatArray:
+    """Deterministic Lloyd K-means (given seeds, then robust farthest points). (k, d) centres."""
     n = X.shape[0]
     k = min(k, n)
     centres = [X[int(np.argmin(np.linalg.norm(X - X.mean(0), axis=1)))]]
-    d2 = np.sum((X - centres[0]) ** 2, axis=1)
-    for _ in range(1, k):
+    if seeds is not None:
+        centres.extend(np.atleast_2d(seeds)[: max(0, k - 1)])
+    d2 = np.min([np.sum((X - c) ** 2, axis=1) for c in centres], axis=0)
+    for _ in range(len(centres), k):
         # the farthest points are outliers (glare, noise): take the 98th percentile of distance
         idx = int(np.argsort(d2)[int(0.98 * (n - 1))])
         centres.append(X[idx])
@@ -378,6 +382,15 @@ def _nearest_is(
     return np.asarray(best[True] < best[False])
 
 
+def _fruit_clusters(C: FloatArray, p: LitchiParams) -> npt.NDArray[np.bool_]:
+    """Which K-means centres (L', a*, b*) are fruit: Lab hue in the window, chroma high enough."""
+    hue = np.degrees(np.arctan2(C[:, 2], C[:, 1]))
+    chroma = np.hypot(C[:, 1], C[:, 2])
+    return np.asarray(
+        (hue >= p.fruit_hue_lo_deg) & (hue <= p.fruit_hue_hi_deg) & (chroma >= p.fruit_chroma_min)
+    )
+
+
 def litchi_mask(image: U8Array, params: LitchiParams | None = None) -> U8Array:
     """Binary mask (uint8 0/255) of red-fruit pixels: wavelet normalisation + K-means clusters."""
     p = params or LitchiParams()
@@ -393,11 +406,18 @@ def litchi_mask(image: U8Array, params: LitchiParams | None = None) -> U8Array:
         [0.35 * L[::s, ::s].astype(np.float64), a[::s, ::s], b[::s, ::s]], axis=2
     ).reshape(-1, 3)
     C = _kmeans(sample, p.k, p.kmeans_iterations)
-    hue = np.degrees(np.arctan2(C[:, 2], C[:, 1]))
-    chroma = np.hypot(C[:, 1], C[:, 2])
-    fruit = (
-        (hue >= p.fruit_hue_lo_deg) & (hue <= p.fruit_hue_hi_deg) & (chroma >= p.fruit_chroma_min)
-    )
+    fruit = _fruit_clusters(C, p)
+    if not fruit.any():
+        # A few fruit among many leaves can be absorbed by a larger cluster: seed one centre
+        # with the reddest samples (99.5th percentile of chroma in the fruit hue window).
+        sh = np.degrees(np.arctan2(sample[:, 2], sample[:, 1]))
+        ok = (sh >= p.fruit_hue_lo_deg) & (sh <= p.fruit_hue_hi_deg)
+        red = np.where(ok, np.hypot(sample[:, 1], sample[:, 2]), 0.0)
+        if np.count_nonzero(red >= p.fruit_chroma_min) >= 4:
+            cut = max(p.fruit_chroma_min, float(np.percentile(red[red > 0], 99.5)))
+            seed = sample[red >= min(cut, float(red.max()))].mean(axis=0, keepdims=True)
+            C = _kmeans(sample, p.k, p.kmeans_iterations, seed)
+            fruit = _fruit_clusters(C, p)
     if not fruit.any():
         return np.zeros(image.shape[:2], np.uint8)
     mask = _nearest_is(feat, C, fruit).reshape(image.shape[:2])
