@@ -22,7 +22,8 @@
         <geom type="capsule"/>
       </default>
       <default class="jaw">
-        <joint type="slide" axis="0 1 0" damping="1" armature="0.005" frictionloss="0"/>
+        <!-- A weak spring centres the floating pair once it lets go (1 N at 20 mm off centre). -->
+        <joint type="slide" axis="0 1 0" damping="1" armature="0.005" frictionloss="0" stiffness="50" springref="0.0175"/>
         <geom type="box" material="jaw_steel" mass="0.02"/>
       </default>
       <default class="pad">
@@ -67,7 +68,7 @@
                 <site name="cut_point" pos="0.07 0 0" size="0.004" rgba="1 0 0 0.6" group="4"/>
                 <!-- Geom masses are explicit: Pinocchio ignores a mass set in a default class. -->
                 <body name="jaw_left" pos="0 0 0" gravcomp="1">
-                  <joint name="jaw_left" class="jaw" range="0 0.035"/>
+                  <joint name="jaw_left" class="jaw" range="-0.035 0.035"/>
                   <!-- Curved jaw: three segments bowing outward, a rubber pad on the inner face. -->
                   <geom name="jaw_left_a" class="jaw" mass="0.02" size="0.018 0.003 0.012" pos="0.03 0.006 0" euler="0 0 0.25"/>
                   <geom name="jaw_left_b" class="jaw" mass="0.02" size="0.02 0.003 0.012" pos="0.067 0.01 0"/>
@@ -75,7 +76,7 @@
                   <geom name="pad_left" class="pad" mass="0.005" size="0.022 0.003 0.011" pos="0.07 0.004 0"/>
                 </body>
                 <body name="jaw_right" pos="0 0 0" gravcomp="1">
-                  <joint name="jaw_right" class="jaw" axis="0 -1 0" range="0 0.035"/>
+                  <joint name="jaw_right" class="jaw" axis="0 -1 0" range="-0.035 0.035"/>
                   <geom name="jaw_right_a" class="jaw" mass="0.02" size="0.018 0.003 0.012" pos="0.03 -0.006 0" euler="0 0 -0.25"/>
                   <geom name="jaw_right_b" class="jaw" mass="0.02" size="0.02 0.003 0.012" pos="0.067 -0.01 0"/>
                   <geom name="jaw_right_c" class="jaw" mass="0.02" size="0.016 0.003 0.012" pos="0.1 -0.006 0" euler="0 0 0.35"/>
@@ -91,8 +92,9 @@
 
   <tendon>
     <!-- One driven mean half-gap, the difference free: an adaptive (self-centring) clipper. A
-         stem off the clipper's centre line stops one jaw; the other closes on, so both rubber
-         pads grip it with the same force, as a stem that bends into the jaws would. -->
+         stem off the clipper's centre line stops one jaw; the other closes on (each jaw may
+         cross the centre line: the pair floats sideways, like jaws on a sliding carriage), so
+         both rubber pads grip it with the same force, as a stem that bends into the jaws would. -->
     <fixed name="jaw_gap">
       <joint joint="jaw_left" coef="0.5"/>
       <joint joint="jaw_right" coef="0.5"/>

@@ -121,23 +121,40 @@ def closest_point_on_polyline(points: np.ndarray, p: np.ndarray) -> tuple[np.nda
     return best, best_d
 
 
-def _ellipsoid_hits(
-    geoms: list[GeomSpec], origins: np.ndarray, direction: np.ndarray
-) -> np.ndarray:
-    """Which rays origins + t * direction hit any of the ellipsoids (a boolean per origin)."""
-    hit = np.zeros(len(origins), dtype=bool)
+def _ellipsoid_forms(geoms: list[GeomSpec]) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric matrices A (x^T A x <= 1 inside, centred) and centres of the ellipsoids."""
+    A, centres = [], []
     for g in geoms:
         w, x, y, z = g.quat
         rot = Rotation.from_quat([x, y, z, w]).as_matrix()
-        size = np.asarray(g.size, dtype=float)
-        o = (origins - np.asarray(g.pos)) @ rot / size  # into the unit-sphere frame
-        v = direction @ rot / size
-        b = o @ v
-        hit |= b * b - (v @ v) * (np.einsum("ij,ij->i", o, o) - 1.0) >= 0.0
+        A.append(rot @ np.diag(1.0 / np.asarray(g.size, dtype=float) ** 2) @ rot.T)
+        centres.append(g.pos)
+    return np.array(A), np.array(centres, dtype=float)
+
+
+def _silhouette(
+    A: np.ndarray, centres: np.ndarray, d: np.ndarray, basis: np.ndarray, uv: np.ndarray
+) -> np.ndarray:
+    """Which plane points uv (N, 2) see an ellipsoid along the view direction d.
+
+    A line p + t d meets an ellipsoid iff (p - c)^T S (p - c) <= 1 with
+    S = A - A d d^T A / (d^T A d): the ellipsoid's shadow on the plane is an ellipse.
+    """
+    Ad = A @ d  # (G, 3)
+    S = A - np.einsum("gi,gj->gij", Ad, Ad) / np.einsum("gi,i->g", Ad, d)[:, None, None]
+    M = np.einsum("ia,gij,jb->gab", basis, S, basis)  # (G, 2, 2)
+    c = centres @ basis  # (G, 2)
+    hit = np.zeros(len(uv), dtype=bool)
+    for Mg, cg in zip(M, c, strict=True):
+        x = uv - cg
+        hit |= (
+            Mg[0, 0] * x[:, 0] ** 2 + 2.0 * Mg[0, 1] * x[:, 0] * x[:, 1] + Mg[1, 1] * x[:, 1] ** 2
+            <= 1.0
+        )
     return hit
 
 
-def silhouette_centre(geoms: list[GeomSpec], extent: float, grid: int = 96) -> np.ndarray:
+def silhouette_centre(geoms: list[GeomSpec], extent: float, grid: int = 64) -> np.ndarray:
     """The point whose projection best matches the centroid of the geoms' silhouette.
 
     A cup-shaped bloom's silhouette centroid is not its volume centroid (the splayed petals
@@ -151,16 +168,16 @@ def silhouette_centre(geoms: list[GeomSpec], extent: float, grid: int = 96) -> n
         grid: Rays per side of that square.
     """
     s = np.linspace(-extent, extent, grid)
-    uu, vv = (a.ravel() for a in np.meshgrid(s, s))
+    uv = np.stack([a.ravel() for a in np.meshgrid(s, s)], axis=1)
+    A, centres = _ellipsoid_forms(geoms)
     rows, rhs = [], []
     for polar in np.deg2rad(np.arange(40.0, 111.0, 10.0)):
         for az in np.deg2rad(np.arange(0.0, 360.0, 45.0)):
             d = np.array([np.sin(polar) * np.cos(az), np.sin(polar) * np.sin(az), np.cos(polar)])
             e1 = unit(np.cross(d, [0.0, 0.0, 1.0]))
             e2 = np.cross(d, e1)
-            origins = uu[:, None] * e1 + vv[:, None] * e2 - 2.0 * extent * d
-            hit = _ellipsoid_hits(geoms, origins, d)
+            hit = _silhouette(A, centres, d, np.column_stack([e1, e2]), uv)
             if hit.any():
                 rows += [e1, e2]
-                rhs += [uu[hit].mean(), vv[hit].mean()]
+                rhs += [uv[hit, 0].mean(), uv[hit, 1].mean()]
     return np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0]

@@ -1,0 +1,131 @@
+"""The harvest episode: physical cutting and holding, scoring, determinism, result.json."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from robot import plan_harvest
+from sim import episode as E
+from sim.cli import main
+from sim.results import FAILURES
+from sim.scenario import scenario_from_dict
+from sim.truth import scene_truth
+
+SMALL = {"plant": {"blooms": 3}, "episode": {"time_limit_s": 40.0}}
+
+
+def _world(seed: int = 0) -> tuple[E._World, list]:
+    scenario = scenario_from_dict(SMALL)
+    w = E._setup(scenario, seed, video=False)
+    return w, scene_truth(w.model, w.data, w.scene, None)
+
+
+def _run_plan(w: E._World, cut_world: np.ndarray) -> list[int]:
+    plan = plan_harvest(
+        w.arm,
+        w.q(),
+        w.to_arm(cut_world),
+        E._drop_position(w),
+        clipper_start=float(w.data.ctrl[w.clipper_act]),
+        config=E.HARVEST_CONFIG,
+    )
+    cuts, finished = E._execute(w, plan, 1e9)
+    assert finished
+    return cuts + E._hold(w, 0.6)
+
+
+def test_closing_on_air_cuts_nothing() -> None:
+    w, truth = _world()
+    try:
+        for _ in range(300):  # close the open clipper where it is parked, over the bin
+            w.data.ctrl[w.clipper_act] = w.arm.clipper.closed
+            E._step(w, None, [])
+        assert all(w.data.eq_active[w.cutter.weld])
+        assert w.data.qpos[w.cutter.jaw_qpos].sum() < 0.002  # the jaws did close
+    finally:
+        w.renderer.close()
+
+
+def test_jaws_on_a_stem_cut_it_and_friction_carries_the_bloom_to_the_bin() -> None:
+    """Driven to the true cut point (a physics test: the controller never sees the truth)."""
+    w, truth = _world()
+    try:
+        reachable = sorted(range(len(truth)), key=lambda i: truth[i].position[2])
+        i = reachable[len(reachable) // 2]
+        cuts = _run_plan(w, np.array(truth[i].cut_point))
+        assert cuts == [i]  # only that stem, and it is cut
+        assert not w.data.eq_active[w.cutter.weld[i]]
+        others = [k for k in range(len(truth)) if k != i]
+        assert all(w.data.eq_active[w.cutter.weld[k]] for k in others)
+        bloom = w.data.body(w.scene.bloom_bodies[i]).xpos.copy()
+        assert E._in_bin(w.model, w.data, bloom)
+        # No weld or attachment to the clipper exists: only contacts carried it.
+        arm_bodies = {b for b in range(w.model.nbody) if w.model.body(b).name.startswith("arm/")}
+        for e in range(w.model.neq):
+            if w.data.eq_active[e] and w.model.eq_type[e] == mujoco.mjtEq.mjEQ_WELD:
+                assert {int(w.model.eq_obj1id[e]), int(w.model.eq_obj2id[e])}.isdisjoint(
+                    arm_bodies
+                )
+    finally:
+        w.renderer.close()
+
+
+def test_a_cut_point_off_the_stem_misses() -> None:
+    w, truth = _world()
+    try:
+        i = 0
+        off = np.array(truth[i].cut_point) + np.array([0.0, 0.0, 0.12])  # in the flower head
+        cuts = _run_plan(w, off)
+        assert i not in cuts
+        assert w.data.eq_active[w.cutter.weld[i]]
+    finally:
+        w.renderer.close()
+
+
+@pytest.fixture(scope="module")
+def small_result(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
+    out = tmp_path_factory.mktemp("run")
+    scenario = scenario_from_dict(SMALL)
+    result = E.run_episode(scenario, 1, out=out)
+    return result.to_dict(), out
+
+
+def test_result_document(small_result: tuple[dict, Path]) -> None:
+    doc, out = small_result
+    assert set(doc) >= {"scenario", "seed", "blooms", "summary"}
+    assert doc["seed"] == 1 and doc["scenario"]["plant"]["blooms"] == 3
+    keys = {"id", "true_position", "estimated_position", "error_mm", "detected", "matched",
+            "attempted", "cut", "in_bin", "failure", "cycle_time_s"}  # fmt: skip
+    for b in doc["blooms"]:
+        assert set(b) >= keys
+        assert b["failure"] is None or b["failure"] in FAILURES
+        assert (b["failure"] is None) == (b["cut"] and b["in_bin"])
+    s = doc["summary"]
+    assert s["total"] == 3
+    assert s["success_rate"] == pytest.approx(s["harvested"] / s["total"])
+    assert s["sim_time_s"] > 0 and s["wall_time_s"] > 0
+    assert (out / "overlay_left.png").is_file() and (out / "overlay_right.png").is_file()
+
+
+def test_same_seed_same_result(small_result: tuple[dict, Path]) -> None:
+    doc, _ = small_result
+    again = E.run_episode(scenario_from_dict(SMALL), 1).to_dict()
+    doc = json.loads(json.dumps(doc))
+    again = json.loads(json.dumps(again))
+    assert again["blooms"] == doc["blooms"]
+    assert again["scenario"] == doc["scenario"]
+    summary = {k: v for k, v in again["summary"].items() if "wall" not in k}
+    assert summary == {k: v for k, v in doc["summary"].items() if "wall" not in k}
+
+
+def test_cli_run_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[episode]\ntime_limit_s = -1\n", encoding="utf-8")
+    assert main(["run", str(bad), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "episode.time_limit_s" in err and "Traceback" not in err
