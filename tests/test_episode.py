@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from robot import plan_harvest
-from sim import episode as E
+from sim import episode as E  # noqa: N812
 from sim.cli import main
 from sim.results import FAILURES
 from sim.scenario import scenario_from_dict
@@ -40,7 +40,7 @@ def _run_plan(w: E._World, cut_world: np.ndarray) -> list[int]:
 
 
 def test_closing_on_air_cuts_nothing() -> None:
-    w, truth = _world()
+    w, _ = _world()
     try:
         for _ in range(300):  # close the open clipper where it is parked, over the bin
             w.data.ctrl[w.clipper_act] = w.arm.clipper.closed
