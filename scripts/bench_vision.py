@@ -107,12 +107,22 @@ def score(targets: np.ndarray, pos: list[np.ndarray], seen: np.ndarray) -> dict[
 
 
 def bench_scenes(
-    dirs: list[Path], methods: list[str], align: bool = True, params: PipelineParams | None = None
+    dirs: list[Path],
+    methods: list[str],
+    align: bool = True,
+    params: PipelineParams | None = None,
+    cameras: list[int] | None = None,
 ) -> dict[str, dict[str, float]]:
-    """Aggregate figures per (scene group, method)."""
+    """Aggregate figures per (scene group, method); `cameras` keeps a subset of the rig."""
     rows: dict[str, dict[str, float]] = {}
     for d in dirs:
         rig, images, truth, crop = load_scene(d)
+        if cameras is not None:
+            rig = rig.subset(cameras)
+            images = [images[c] for c in cameras]
+            # 'seen' is judged on the kept cameras only
+            for b in truth:
+                b["visible"] = [b["visible"][c] for c in cameras]
         pos, seen = units(truth, crop)
         group = d.parent.name
         for m in methods:
@@ -121,6 +131,17 @@ def bench_scenes(
             tp = np.array([t.position for t in loc.targets]).reshape(-1, 3)
             s = score(tp, pos, seen)
             key = f"{group} [{len(rig)} cams] {m}{'' if align else ' (no align)'}"
+            # depth error along camera 0's axis of each found unit's nearest target [mm]
+            for p in pos:
+                if len(tp) == 0:
+                    break
+                k = int(np.argmin(np.linalg.norm(tp - p[0], axis=1)))
+                if np.linalg.norm(tp[k] - p[0]) <= MATCH_RADIUS_M:
+                    dz = abs(float(rig[0].depth(tp[k : k + 1])[0] - rig[0].depth(p[:1])[0]))
+                    rows.setdefault(key, {"scenes": 0})
+                    rows[key]["dz_sum_mm"] = rows[key].get("dz_sum_mm", 0.0) + dz * 1e3
+                    rows[key]["dz_n"] = rows[key].get("dz_n", 0.0) + 1
+                    rows[key]["z_sum_m"] = rows[key].get("z_sum_m", 0.0) + float(rig[0].depth(p[:1])[0])
             agg = rows.setdefault(key, {"scenes": 0})
             agg["scenes"] += 1
             for k, v in s.items():
@@ -136,7 +157,7 @@ def print_scene_rows(rows: dict[str, dict[str, float]]) -> None:
     """One line per (group, method)."""
     print(
         f"{'group / method':40s} scenes  recall          precision  mean_err_mm"
-        "  (seen)  max_err_mm  false  dup  ms"
+        "  (seen)  max_err_mm  false  dup  ms   depth_err_mm  at_z_m"
     )
     for key, a in rows.items():
         rec = a["found_seen"] / max(1, a["seen"])
@@ -146,7 +167,9 @@ def print_scene_rows(rows: dict[str, dict[str, float]]) -> None:
             f"{key:40s} {int(a['scenes']):5d}  {rec:6.1%} ({int(a['found_seen'])}/{int(a['seen'])})"
             f"  {prec:6.1%}  {err:8.2f}  {a['err_seen_sum_mm'] / max(1, a['n_seen_err']):6.2f}"
             f"  {a['err_max_mm']:9.2f}  {int(a['false']):5d}"
-            f"  {int(a['duplicates']):3d}  {a['ms_sum'] / a['scenes']:.1f}"
+            f"  {int(a['duplicates']):3d}  {a['ms_sum'] / a['scenes']:5.1f}"
+            f"  {a.get('dz_sum_mm', 0.0) / max(1, a.get('dz_n', 0.0)):8.2f}"
+            f"  {a.get('z_sum_m', 0.0) / max(1, a.get('dz_n', 0.0)):6.2f}"
         )
 
 
@@ -213,6 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("dirs", nargs="+", type=Path)
     s.add_argument("--methods", default="epipolar,ncc,multi")
     s.add_argument("--no-align", action="store_true", help="centroids, no silhouette alignment")
+    s.add_argument("--cameras", default=None, help="comma-separated subset of rig cameras")
     r = sub.add_parser("realdata")
     r.add_argument(
         "--root",
@@ -224,7 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--repeat", type=int, default=30)
     a = ap.parse_args(argv)
     if a.what == "scenes":
-        print_scene_rows(bench_scenes(a.dirs, a.methods.split(","), not a.no_align))
+        cams = [int(c) for c in a.cameras.split(",")] if a.cameras else None
+        print_scene_rows(bench_scenes(a.dirs, a.methods.split(","), not a.no_align, None, cams))
     elif a.what == "realdata":
         bench_realdata(a.root)
     else:

@@ -282,12 +282,17 @@ def rose_mask(image: U8Array, params: RoseParams | None = None) -> U8Array:
     p = params or RoseParams()
     img = _check_image(image)
     hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV_FULL)  # hue 0..255 for 0..360 deg
-    h, s, v = cv2.split(hsv)
     lo = round(p.hue_lo_deg / 360.0 * 256) % 256
     hi = round(p.hue_hi_deg / 360.0 * 256) % 256
-    hue_ok = ((h >= lo) | (h <= hi)) if lo > hi else ((h >= lo) & (h <= hi))
-    ok = hue_ok & (s >= int(p.sat_min * 255)) & (v >= int(p.int_min * 255))
-    return _closing(_opening(ok.astype(np.uint8) * 255, p.open_px), p.close_px)
+    smin, vmin = int(p.sat_min * 255), int(p.int_min * 255)
+    if lo > hi:  # the hue window wraps through 0 (magenta .. red)
+        ok = cv2.bitwise_or(
+            cv2.inRange(hsv, (lo, smin, vmin), (255, 255, 255)),
+            cv2.inRange(hsv, (0, smin, vmin), (hi, 255, 255)),
+        )
+    else:
+        ok = cv2.inRange(hsv, (lo, smin, vmin), (hi, 255, 255))
+    return _closing(_opening(np.asarray(ok, np.uint8), p.open_px), p.close_px)
 
 
 def segment_rose(image: U8Array, params: RoseParams | None = None) -> Segmentation:
