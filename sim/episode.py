@@ -99,6 +99,7 @@ class _World:
     video: list[np.ndarray] | None
     video_renderer: SceneRenderer | None
     next_frame_s: float = 0.0
+    steps: int = 0
     truth0: list[BloomTruth] = field(default_factory=list)  # for scoring only
     wall: dict[str, float] = field(
         default_factory=lambda: {"physics": 0.0, "rendering": 0.0, "vision": 0.0, "planning": 0.0}
@@ -145,10 +146,17 @@ def _check_state(w: _World) -> None:
         raise HarvestError(f"MuJoCo warning {', '.join(bad)} at t = {w.data.time:.3f} s")
 
 
+# Contacts are read (cut rule, damage) every this many physics steps: 100 Hz, while the
+# clipper takes ~0.3 s to close.
+CONTACT_EVERY = 5
+
+
 def _step(w: _World, target: int | None, cuts: list[int]) -> None:
     t0 = time.perf_counter()
     mujoco.mj_step(w.model, w.data)
-    cuts.extend(w.cutter.step(w.data, target, w.log))
+    w.steps += 1
+    if w.steps % CONTACT_EVERY == 0:
+        cuts.extend(w.cutter.step(w.data, target, w.log))
     w.wall["physics"] += time.perf_counter() - t0
     _apply_events(w)
     _grab_frame(w)

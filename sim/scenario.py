@@ -94,7 +94,8 @@ class CameraConfig(_Section):
         look_at_m: Point the rig looks at, in the world frame [m].
         clipper_camera: Add a camera on the clipper (not part of the stereo rig).
         shadows: Render shadows in perception images (realism; costs time on llvmpipe).
-        msaa: Render with 4x multisampling (anti-aliased edges; costs time).
+        msaa: Render with 4x multisampling (anti-aliased edges; 1.7x the render time of a
+            camera on llvmpipe, scripts/bench_scene.py), off by default.
     """
 
     layout: Literal["stereo", "multi"] = "stereo"
@@ -110,7 +111,7 @@ class CameraConfig(_Section):
     look_at_m: Vec3 = (0.62, 0.0, 0.75)
     clipper_camera: bool = False
     shadows: bool = True
-    msaa: bool = True
+    msaa: bool = False
 
     @model_validator(mode="after")
     def _layout(self) -> CameraConfig:
