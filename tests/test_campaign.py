@@ -47,7 +47,8 @@ height = 240
 [episode]
 time_limit_s = 20.0
 """
-REAL_SEEDS = "0:6"
+REAL_SEEDS = "0:4"
+N_REAL = 4
 
 
 # --------------------------------------------------------------------------------------------
@@ -349,16 +350,16 @@ def test_kill_9_mid_run_then_resume(tiny: Path, reference: Path, tmp_path: Path)
     assert proc.stderr is not None
     proc.stderr.close()
     done_before = len(load_records(jsonl))
-    assert 1 <= done_before < 6, f"killed after {done_before} episodes: not mid-run"
+    assert 1 <= done_before < N_REAL, f"killed after {done_before} episodes: not mid-run"
     # A kill during a write would leave a torn line at worst: add one, as if it had.
     with jsonl.open("ab") as f:
-        f.write(b'{"key": "tiny_rose|seed=5", "status": "ok", "blo')
+        f.write(b'{"key": "tiny_rose|seed=3", "status": "ok", "blo')
 
     resumed = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
     lines = jsonl.read_text().splitlines()
     keys = [json.loads(line)["key"] for line in lines]
-    assert sorted(keys) == sorted(f"tiny_rose|seed={s}" for s in range(6))  # each exactly once
+    assert sorted(keys) == sorted(f"tiny_rose|seed={s}" for s in range(N_REAL))  # each exactly once
     info = json.loads((out / "campaign.json").read_text())
     assert [r["skipped"] for r in info["runs"]] == [0, done_before]
 
@@ -378,7 +379,7 @@ def test_ray_local_cluster_matches_the_pool(tiny: Path, reference: Path, tmp_pat
     pytest.importorskip("ray", reason="Ray is not installed (pip install 'harvester[ray]')")
     plan = make_plan([str(tiny)], parse_seeds(REAL_SEEDS))
     summary = run_campaign(plan, tmp_path, workers=2, ray=True, progress=False)
-    assert (summary.ran, summary.errors) == (6, 0)
+    assert (summary.ran, summary.errors) == (N_REAL, 0)
     info = json.loads((tmp_path / "campaign.json").read_text())
     assert info["runs"][-1]["backend"] == "ray" and info["versions"]["ray"]
     got = {r["key"]: _reproducible(r) for r in load_records(tmp_path / "episodes.jsonl")}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -83,6 +84,8 @@ def run_campaign_command(args: argparse.Namespace) -> int:
     seeds = parse_seeds(args.seeds)
     sweeps = [parse_sweep(s) for s in args.sweeps]
     plan = make_plan(args.scenarios, seeds, sweeps)
+    # `kill PID` stops like Ctrl-C: the workers are terminated, finished episodes are on disk.
+    signal.signal(signal.SIGTERM, _interrupt)
     if args.dry_run:
         print(f"{len(plan.episodes)} episodes: {len(plan.names)} scenario(s) x {len(seeds)} seed(s)"
               + "".join(f" x {len(s.values)} {s.key}" for s in sweeps))  # fmt: skip
@@ -108,6 +111,10 @@ def run_campaign_command(args: argparse.Namespace) -> int:
         )
         print(f"report: harvest report {args.out}")
     return 1 if summary.errors else 0
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
 
 
 def run_report_command(args: argparse.Namespace) -> int:
