@@ -70,13 +70,21 @@ def add_board(root: mjcf.RootElement, board: Board) -> None:
 
 
 def board_poses(
-    rig: Rig, n: int, rng: np.random.Generator, distance_m: tuple[float, float] = (0.45, 0.7)
+    rig: Rig,
+    n: int,
+    rng: np.random.Generator,
+    board: Board | None = None,
+    distance_m: tuple[float, float] = (0.45, 0.7),
+    margin_px: float = 15.0,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """`n` board poses (position [m], MuJoCo quaternion wxyz) in front of the rig.
 
-    The board's +z faces the rig's mean camera centre; tilts up to 35 deg about its in-plane
-    axes and any roll, centred near the common field of view.
+    The board's +z faces the rig; tilts up to 35 deg about its in-plane axes, roll up to 25 deg,
+    centred near the common field of view. Poses whose board (with its white margin) would not
+    lie wholly inside every camera's image by `margin_px` are redrawn (up to 200 tries each),
+    since findChessboardCorners needs the whole board.
     """
+    board = board or Board()
     centres = np.array([c.centre for c in rig.cameras])
     c0 = centres.mean(axis=0)
     axis = np.mean([c.R[2] for c in rig.cameras], axis=0)
@@ -84,24 +92,41 @@ def board_poses(
     right = np.mean([c.R[0] for c in rig.cameras], axis=0)
     down = np.cross(axis, right)
     right = np.cross(down, axis)
+    hx = 0.5 * (board.cols + 3) * board.square_m
+    hy = 0.5 * (board.rows + 3) * board.square_m
+    outline = np.array([[-hx, -hy, 0], [hx, -hy, 0], [hx, hy, 0], [-hx, hy, 0]])
     poses = []
     for _ in range(n):
-        d = rng.uniform(*distance_m)
-        off = rng.uniform(-0.25, 0.25, size=2) * d * 0.4
-        pos = c0 + axis * d + right * off[0] + down * off[1]
-        # board frame: z towards the cameras, x along the image right
-        Rb = np.stack([right, -down, -axis], axis=1)  # columns: board x, y, z in the world
-        tilt = Rotation.from_euler(
-            "xyz", [rng.uniform(-35, 35), rng.uniform(-35, 35), rng.uniform(-25, 25)], degrees=True
-        )
-        R = Rb @ tilt.as_matrix()
+        for _try in range(200):
+            d = rng.uniform(*distance_m)
+            off = rng.uniform(-0.25, 0.25, size=2) * d * 0.4
+            pos = c0 + axis * d + right * off[0] + down * off[1]
+            # board frame: z towards the cameras, x along the image right
+            Rb = np.stack([right, -down, -axis], axis=1)  # columns: board x, y, z in the world
+            tilt = Rotation.from_euler(
+                "xyz",
+                [rng.uniform(-35, 35), rng.uniform(-35, 35), rng.uniform(-25, 25)],
+                degrees=True,
+            )
+            R = Rb @ tilt.as_matrix()
+            corners = pos + outline @ R.T
+            if all(bool(np.all(c.in_image(c.project(corners), margin_px))) for c in rig.cameras):
+                break
         q = Rotation.from_matrix(R).as_quat()  # xyzw
         poses.append((pos, np.array([q[3], q[0], q[1], q[2]])))
     return poses
 
 
+PLANT_GEOM_PREFIXES = ("bloom", "leaf", "stem")
+_HIDDEN_GROUP = 5  # not drawn by a default mjvOption (groups 0-2 are)
+
+
 def render_board_views(
-    scenario: Scenario, seed: int, n_poses: int = 20, board: Board | None = None
+    scenario: Scenario,
+    seed: int,
+    n_poses: int = 20,
+    board: Board | None = None,
+    hide_plant: bool = True,
 ) -> CalibrationViews:
     """Render every rig camera for `n_poses` board poses in the scenario's scene.
 
@@ -110,11 +135,17 @@ def render_board_views(
         seed: Scene seed (the plant behind the board; the board poses use the same seed).
         n_poses: Number of board poses (>= 15 recommended).
         board: The checkerboard (default 9x6 inner corners, 25 mm squares).
+        hide_plant: Calibrate as in a workshop, with the plant out of the picture (its leaves
+            reach to within 0.5 m of the rig and would cover the board).
     """
     board = board or Board()
     scene = build_scene(scenario, seed)
     add_board(scene.root, board)
     model = scene.compile()
+    if hide_plant:
+        for g in range(model.ngeom):
+            if model.geom(g).name.startswith(PLANT_GEOM_PREFIXES):
+                model.geom_group[g] = _HIDDEN_GROUP
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, BOARD_BODY)
@@ -125,7 +156,7 @@ def render_board_views(
     noise_rng = streams(seed)["noise"]
     views = []
     with SceneRenderer(model, cams.width, cams.height, shadows=False) as renderer:
-        for pos, quat in board_poses(rig, n_poses, rng):
+        for pos, quat in board_poses(rig, n_poses, rng, board):
             data.mocap_pos[mocap] = pos
             data.mocap_quat[mocap] = quat
             mujoco.mj_forward(model, data)

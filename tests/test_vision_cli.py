@@ -161,10 +161,12 @@ def test_calibrate_renders_and_recovers_the_rig(
     rig = Rig.load(out)
     assert len(rig) == 2
     assert "RMS" in text and "baseline diff" in text
-    # the figures printed are checked against the true rig in vision's own tests; here the
-    # written rig must at least be a plausible 640x480, f ~ 800 px stereo pair ~100 mm apart
-    assert all(abs(c.K[0, 0] - 800) < 5 for c in rig.cameras)
-    assert abs(np.linalg.norm(rig[0].centre - rig[1].centre) - 0.1) < 0.002
+    # the true rig: f = 799.96 px (fovy 33.4 deg at 480 rows), centres 100 mm apart
+    # (measured with 24 poses: focal within 0.3 px, baseline within 0.02 mm)
+    assert all(
+        abs(c.K[0, 0] - 799.96) < 1.5 and abs(c.K[1, 1] - c.K[0, 0]) < 1e-9 for c in rig.cameras
+    )
+    assert abs(np.linalg.norm(rig[0].centre - rig[1].centre) - 0.1) < 0.0005
 
 
 def test_calibrate_bad_input_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
