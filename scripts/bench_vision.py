@@ -141,7 +141,9 @@ def bench_scenes(
                     rows.setdefault(key, {"scenes": 0})
                     rows[key]["dz_sum_mm"] = rows[key].get("dz_sum_mm", 0.0) + dz * 1e3
                     rows[key]["dz_n"] = rows[key].get("dz_n", 0.0) + 1
-                    rows[key]["z_sum_m"] = rows[key].get("z_sum_m", 0.0) + float(rig[0].depth(p[:1])[0])
+                    rows[key]["z_sum_m"] = rows[key].get("z_sum_m", 0.0) + float(
+                        rig[0].depth(p[:1])[0]
+                    )
             agg = rows.setdefault(key, {"scenes": 0})
             agg["scenes"] += 1
             for k, v in s.items():
