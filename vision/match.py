@@ -577,11 +577,14 @@ class AlignParams:
             fraction of the region radius.
         blur_px: Gaussian sigma that softens the binary masks (a smooth overlap peak) [px].
         step_px: Sampling step along the line [px].
+        symmetric: Also align b onto a and average the two disparities (measured: no clear
+            gain on the rendered scenes, so off by default; docs/vision.md).
     """
 
     search_radius_frac: float = 0.6
     blur_px: float = 1.0
     step_px: float = 0.25
+    symmetric: bool = False
 
 
 def _soft_mask(r: Region, pad: int, sigma: float) -> npt.NDArray[np.float32]:
@@ -678,6 +681,14 @@ def refine_match(
     for k in range(1, len(m.cameras)):
         c, r = m.cameras[k], m.regions[k]
         if r >= 0:
-            pix[k], a = align_pixel(rig[c0], rig[c], ra, segs[c].regions[r], p)
+            rb = segs[c].regions[r]
+            pix[k], a = align_pixel(rig[c0], rig[c], ra, rb, p)
+            if p is not None and p.symmetric:
+                # b -> a as well: the disparity of b's centroid, averaged with a's
+                back, a2 = align_pixel(rig[c], rig[c0], rb, ra, p)
+                fwd = pix[k] - ra.centroid
+                rev = rb.centroid - back
+                pix[k] = ra.centroid + 0.5 * (fwd + rev)
+                a = min(a, a2)
             agree = min(agree, a)
     return Match(m.cameras, m.regions, pix, m.score, agree)
