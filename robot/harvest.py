@@ -102,6 +102,9 @@ class HarvestConfig:
             radius, they pass through a folded pose whose cut point is this far from the yaw
             axis (inside the plant's front face), so that the extended arm never sweeps
             through the plant [m]. None moves directly.
+        carry_acceleration_scale: Acceleration (and jerk) limits of the move to the bin, as
+            a fraction of the arm's: a unit held by friction alone swings in the jaws when the
+            arm accelerates hard, and a swing can tear it out.
     """
 
     precut_offset_m: float = 0.08
@@ -114,8 +117,11 @@ class HarvestConfig:
     pitch_penalty_s_per_rad: float = 0.5
     dt: float = CONTROL_DT
     transit_radius_m: float | None = None
+    carry_acceleration_scale: float = 1.0
 
     def __post_init__(self) -> None:
+        if not 0 < self.carry_acceleration_scale <= 1:
+            raise RobotError("carry_acceleration_scale must be in (0, 1]")
         if self.transit_radius_m is not None and not self.transit_radius_m > 0:
             raise RobotError("transit_radius_m must be > 0 [m] or None")
         if not self.precut_offset_m > 0 or not self.retract_offset_m > 0:
@@ -434,6 +440,12 @@ def _pitch_order(
     return [p for _, _, p in sorted(scored)]
 
 
+def _carry_limits(arm: Arm, cfg: HarvestConfig) -> JointLimits:
+    f = cfg.carry_acceleration_scale
+    lim = arm.limits
+    return JointLimits(lim.velocity, lim.acceleration * f, lim.jerk * f)
+
+
 def _transit_pose(arm: Arm, point: FloatArray, q_near: FloatArray, radius: float) -> FloatArray:
     """A folded pose at the same yaw and height as ``point``, its cut point ``radius`` out."""
     xy = point[:2]
@@ -466,14 +478,14 @@ def _plan_with_pitch(
     limits5 = arm.limits.stacked(arm.clipper.limits)
     if cfg.transit_radius_m is None:
         to_pre = plan_trajectory(np.append(q0, c0), np.append(q_pre, c_open), limits5, dt=dt)
-        to_bin = plan_trajectory(retract.q[-1], q_drop, arm.limits, dt=dt)
+        to_bin = plan_trajectory(retract.q[-1], q_drop, _carry_limits(arm, cfg), dt=dt)
     else:
         q_in = _transit_pose(arm, precut, q_pre, cfg.transit_radius_m)
         q_out = _transit_pose(arm, retreat_goal, retract.q[-1], cfg.transit_radius_m)
         to_pre = plan_waypoints(
             np.append(q0, c0), [np.append(q_in, c_open), np.append(q_pre, c_open)], limits5, dt=dt
         )
-        to_bin = plan_waypoints(retract.q[-1], [q_out, q_drop], arm.limits, dt=dt)
+        to_bin = plan_waypoints(retract.q[-1], [q_out, q_drop], _carry_limits(arm, cfg), dt=dt)
     segments = (
         Segment("to_precut", to_pre),
         Segment("approach", _with_clipper(approach, c_open)),

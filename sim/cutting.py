@@ -22,6 +22,13 @@ CUT_TOLERANCE_M = 0.03
 # The jaws have closed on a stem when the gap between the pads is at most its diameter plus
 # twice this [m].
 CLOSED_MARGIN_M = 0.0025
+# A grip on the rounded end of a stub would squeeze it out of the jaws: contacts must lie at
+# least this far inside the stub's ends [m].
+END_MARGIN_M = 0.006
+# The pads' half-length along the approach and half-height (arm.xml: 0.022 x 0.011 m): a stem
+# is between the jaws when it crosses the pads' rectangle around the cut point [m].
+PAD_HALF_LENGTH_M = 0.022
+PAD_HALF_HEIGHT_M = 0.011
 # Pad faces sit this far inside the jaw's slide origin (arm.xml: pad at y = 0.004, 3 mm thick).
 PAD_FACE_OFFSET_M = 0.001
 
@@ -48,6 +55,7 @@ class Cutter:
 
     def __init__(self, model: mujoco.MjModel, scene: Scene) -> None:
         self.pads = np.array([model.geom(n).id for n in PADS])
+        self.cut_point = model.site(f"{ARM_PREFIX}cut_point").id
         self.jaw_qpos = np.array([model.jnt_qposadr[model.joint(j).id] for j in JAW_JOINTS])
         arm_bodies = [b for b in range(model.nbody) if model.body(b).name.startswith(ARM_PREFIX)]
         self.arm_geom = np.isin(model.geom_bodyid, arm_bodies)
@@ -57,6 +65,7 @@ class Cutter:
         self.bloom_of_geom = np.full(model.ngeom, -1)
         self.stub_of_geom = np.full(model.ngeom, -1)
         self.stem_radius = np.zeros(len(scene.bloom_bodies))
+        self.stub_half_length = np.zeros(model.ngeom)
         self.cut_site = np.zeros(len(scene.bloom_bodies), dtype=int)
         self.weld = np.zeros(len(scene.bloom_bodies), dtype=int)
         for i, (body, weld) in enumerate(zip(scene.bloom_bodies, scene.welds, strict=True)):
@@ -65,6 +74,7 @@ class Cutter:
             stub = [g for g in gids if "_peduncle_" in model.geom(g).name]
             self.stub_of_geom[stub] = i
             self.stem_radius[i] = float(model.geom_size[stub[0], 0])
+            self.stub_half_length[stub] = model.geom_size[stub, 1]
             self.cut_site[i] = model.site(f"{body}_cut").id
             self.weld[i] = model.equality(weld).id
 
@@ -80,6 +90,17 @@ class Cutter:
         arm = np.where(a1, g[:, 0], g[:, 1])[keep]
         other = np.where(a1, g[:, 1], g[:, 0])[keep]
         return arm, other, pos[keep]
+
+    def _between_jaws(self, data: mujoco.MjData, stub: int) -> bool:
+        """Whether the stub's axis crosses the pads' rectangle (not just touches their tips)."""
+        R = data.site_xmat[self.cut_point].reshape(3, 3)
+        c = data.site_xpos[self.cut_point]
+        axis = data.geom_xmat[stub].reshape(3, 3)[:, 2]
+        h = float(self.stub_half_length[stub])
+        p0 = data.geom_xpos[stub]
+        t = float(np.clip(np.dot(c - p0, axis), -h, h))
+        local = R.T @ (p0 + t * axis - c)  # x along the approach, y across the jaws, z up
+        return abs(local[0]) <= PAD_HALF_LENGTH_M and abs(local[2]) <= PAD_HALF_HEIGHT_M + 0.01
 
     def step(self, data: mujoco.MjData, target: int | None, log: ContactLog) -> list[int]:
         """Record damage contacts and cut every stem the jaws have closed on; return the cut ones.
@@ -104,9 +125,13 @@ class Cutter:
                 continue
             on = stub == i
             near = np.linalg.norm(pos[on] - data.site_xpos[self.cut_site[i]], axis=1)
-            pads = set(arm[on][near <= CUT_TOLERANCE_M].tolist())
+            g = other[on]
+            axis = data.geom_xmat[g].reshape(-1, 3, 3)[:, :, 2]  # capsule axes
+            along = np.abs(np.einsum("ij,ij->i", pos[on] - data.geom_xpos[g], axis))
+            inside = along <= self.stub_half_length[g] - END_MARGIN_M
+            pads = set(arm[on][(near <= CUT_TOLERANCE_M) & inside].tolist())
             closed = gap <= 2.0 * (self.stem_radius[i] + CLOSED_MARGIN_M)
-            if closed and pads >= set(self.pads.tolist()):
+            if closed and pads >= set(self.pads.tolist()) and self._between_jaws(data, g[0]):
                 data.eq_active[self.weld[i]] = False
                 cut.append(int(i))
         return cut

@@ -61,7 +61,7 @@ SAME_UNIT_M = 0.04
 FINAL_SETTLE_S = 0.6
 # Moves to and from the plant pass through a folded pose 0.25 m from the yaw axis: the shrub's
 # front face stands >= 0.3 m away (distance 0.62 m - canopy radius 0.25 m - leaves).
-HARVEST_CONFIG = HarvestConfig(transit_radius_m=0.25)
+HARVEST_CONFIG = HarvestConfig(transit_radius_m=0.25, carry_acceleration_scale=0.5)
 VIDEO_FPS = 20
 VIDEO_SIZE = (480, 360)
 
@@ -356,7 +356,9 @@ def _score(
             elif a is not None or (matched and (timed_out or error)):
                 failure = "error" if error else "timeout"
             elif matched:
-                failure = "timeout" if timed_out else "unreachable"
+                # Seen in 3D but never tried: its target fell onto another unit's (within
+                # SAME_UNIT_M of one already tried), unless time ran out first.
+                failure = "timeout" if timed_out else "mislocalised"
             else:
                 failure = "unmatched" if detected[i] else "not_detected"
         owner = cut_by.get(i)

@@ -264,6 +264,10 @@ def _add_bloom(root: mjcf.RootElement, bloom: BloomSpec) -> str:
             attrs["fromto"] = list(g.fromto)
         else:
             attrs["pos"], attrs["quat"] = list(g.pos), list(g.quat)
+        if g.role == "pedicel":
+            # Hair-thin fruit stalks bend around anything; pinched as rigid capsules between
+            # the pads they would be squeezed out violently.
+            attrs["contype"], attrs["conaffinity"] = 0, 0
         body.add(
             "geom",
             name=f"{bloom.id}_{g.role}_{i}",

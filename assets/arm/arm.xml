@@ -23,7 +23,7 @@
       </default>
       <default class="jaw">
         <!-- A weak spring centres the floating pair once it lets go (1 N at 20 mm off centre). -->
-        <joint type="slide" axis="0 1 0" damping="1" armature="0.005" frictionloss="0" stiffness="50" springref="0.0175"/>
+        <joint type="slide" axis="0 1 0" damping="5" armature="0.005" frictionloss="2" stiffness="50" springref="0.0175"/>
         <geom type="box" material="jaw_steel" mass="0.02"/>
       </default>
       <default class="pad">
