@@ -29,6 +29,7 @@ END_MARGIN_M = 0.006
 # is between the jaws when it crosses the pads' rectangle around the cut point [m].
 PAD_HALF_LENGTH_M = 0.022
 PAD_HALF_HEIGHT_M = 0.011
+THROAT_M = 0.01
 # Pad faces sit this far inside the jaw's slide origin (arm.xml: pad at y = 0.004, 3 mm thick).
 PAD_FACE_OFFSET_M = 0.001
 
@@ -100,7 +101,10 @@ class Cutter:
         p0 = data.geom_xpos[stub]
         t = float(np.clip(np.dot(c - p0, axis), -h, h))
         local = R.T @ (p0 + t * axis - c)  # x along the approach, y across the jaws, z up
-        return abs(local[0]) <= PAD_HALF_LENGTH_M and abs(local[2]) <= PAD_HALF_HEIGHT_M + 0.01
+        # Behind the pads the jaws' throat narrows to the palm: a stem pushed in there is still
+        # held across the pads' rear ends; in front of them it only touches their tips.
+        inside = -PAD_HALF_LENGTH_M - THROAT_M <= local[0] <= PAD_HALF_LENGTH_M
+        return bool(inside and abs(local[2]) <= PAD_HALF_HEIGHT_M + 0.01)
 
     def step(self, data: mujoco.MjData, target: int | None, log: ContactLog) -> list[int]:
         """Record damage contacts and cut every stem the jaws have closed on; return the cut ones.
