@@ -465,14 +465,18 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
-def limit_threads(threads: int) -> None:
-    """Cap the threads of numpy/BLAS, OpenCV and llvmpipe in this process (user settings win).
+def limit_threads(threads: int, force: bool = False) -> None:
+    """Cap the threads of numpy/BLAS, OpenCV and llvmpipe in this process.
 
-    Episodes run in parallel one per core, so each worker gets cores // workers threads.
-    Must run before numpy and the GL context are first used in the process.
+    Episodes run in parallel, one per core, so each worker gets one thread by default.
+    Variables the user set win unless `force`. Must run before numpy and the GL context are
+    first used in the process.
     """
     for var in _THREAD_VARS:
-        os.environ.setdefault(var, str(threads))
+        if force:
+            os.environ[var] = str(threads)
+        else:
+            os.environ.setdefault(var, str(threads))
     try:
         import cv2
 
@@ -483,7 +487,7 @@ def limit_threads(threads: int) -> None:
 
 def execute_episode(payload: Mapping[str, Any]) -> EpisodeOutcome:
     """Run one planned episode and serialise its record; an exception becomes an error record."""
-    limit_threads(int(payload.get("threads", 1)))
+    limit_threads(int(payload.get("threads", 1)), bool(payload.get("force_threads")))
     t0 = time.perf_counter()
     base = {
         "key": payload["key"],
@@ -512,7 +516,7 @@ def execute_episode(payload: Mapping[str, Any]) -> EpisodeOutcome:
     return EpisodeOutcome(str(payload["key"]), line, error, time.perf_counter() - t0)
 
 
-def _payload(spec: EpisodeSpec, episode_fn: str, threads: int) -> dict[str, Any]:
+def _payload(spec: EpisodeSpec, episode_fn: str, threads: int, force: bool) -> dict[str, Any]:
     return {
         "key": spec.key,
         "name": spec.name,
@@ -522,6 +526,7 @@ def _payload(spec: EpisodeSpec, episode_fn: str, threads: int) -> dict[str, Any]
         "scenario_sha": spec.scenario_sha,
         "episode_fn": episode_fn,
         "threads": threads,
+        "force_threads": force,
     }
 
 
@@ -796,6 +801,7 @@ def run_campaign(
     retry_errors: bool = False,
     progress: bool = True,
     command: Sequence[str] | None = None,
+    threads_per_worker: int | None = None,
 ) -> CampaignSummary:
     """Run (or resume) a campaign in `out`, appending one line per finished episode.
 
@@ -809,6 +815,9 @@ def run_campaign(
         retry_errors: Rerun episodes recorded as errors (their new line supersedes the old).
         progress: Show a progress bar on stderr.
         command: The command line to record (default: sys.argv).
+        threads_per_worker: Thread cap of numpy/BLAS, OpenCV and llvmpipe in each worker
+            (default 1: parallelism comes from running one episode per core; a second thread
+            makes one episode only ~5 % faster, see docs/campaign.md).
 
     Raises:
         CampaignError: DIR holds results of a different scenario under the same key, another
@@ -816,6 +825,8 @@ def run_campaign(
     """
     if workers is not None and workers < 1:
         raise CampaignError(f"--workers must be >= 1, got {workers}")
+    if threads_per_worker is not None and threads_per_worker < 1:
+        raise CampaignError(f"--threads-per-worker must be >= 1, got {threads_per_worker}")
     if ray and not ray_available():
         raise CampaignError("--ray needs Ray, which is not installed: pip install 'harvester[ray]'")
     if episode_fn != DEFAULT_EPISODE_FN:
@@ -861,8 +872,10 @@ def run_campaign(
         }
         _write_json_atomic(info_path, info)
 
-        threads = max(1, (os.cpu_count() or 1) // n_workers) if not ray else 1
-        payloads = [_payload(e, episode_fn, threads) for e in todo]
+        threads = threads_per_worker or 1
+        run_info["threads_per_worker"] = threads
+        forced = threads_per_worker is not None
+        payloads = [_payload(e, episode_fn, threads, forced) for e in todo]
         ran = errors = 0
         writer = _LineWriter(jsonl)
         bar = _progress_bar(len(plan.episodes), len(plan.episodes) - len(todo), progress)

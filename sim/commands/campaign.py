@@ -45,6 +45,11 @@ def register(subparsers: Any) -> None:
         "the one `ray start` runs on this machine), or, with no ADDRESS, on a local Ray instance "
         "started for the run (needs pip install 'harvester[ray]')",
     )  # fmt: skip
+    p.add_argument(
+        "--threads-per-worker", type=int, default=None, metavar="T",
+        help="thread cap of numpy/BLAS, OpenCV and llvmpipe in each worker "
+        "(default: 1; set OMP_NUM_THREADS etc. yourself to override per library)",
+    )  # fmt: skip
     p.add_argument("--retry-errors", action="store_true", help="rerun episodes recorded as errors")
     p.add_argument(
         "--episode-fn", default=None, metavar="MODULE:FUNCTION",
@@ -100,6 +105,7 @@ def run_campaign_command(args: argparse.Namespace) -> int:
         ray_address=args.ray,
         episode_fn=args.episode_fn or DEFAULT_EPISODE_FN,
         retry_errors=args.retry_errors,
+        threads_per_worker=args.threads_per_worker,
         progress=not args.quiet,
         command=["harvest", *sys.argv[1:]] if sys.argv[0].endswith("harvest") else None,
     )
