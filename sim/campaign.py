@@ -570,14 +570,17 @@ class _Worker:
     process: Any
     conn: multiprocessing.connection.Connection
     payload: dict[str, Any] | None = None
+    started: float = 0.0
 
 
-def run_pool(payloads: Sequence[dict[str, Any]], workers: int) -> Iterator[EpisodeOutcome]:
+def run_pool(
+    payloads: Sequence[dict[str, Any]], workers: int, timeout_s: float | None = None
+) -> Iterator[EpisodeOutcome]:
     """Run payloads on `workers` spawn processes, yielding outcomes as they finish.
 
     Each worker runs one episode at a time, so a worker that dies (a segfault, the OOM killer)
-    is blamed on exactly the episode it was running: that one is recorded as an error and a
-    fresh worker takes its place.
+    or overruns `timeout_s` is blamed on exactly the episode it was running: that one is
+    recorded as an error and a fresh worker takes its place.
     """
     ctx = multiprocessing.get_context("spawn")
     queue = list(reversed(payloads))
@@ -614,13 +617,17 @@ def run_pool(payloads: Sequence[dict[str, Any]], workers: int) -> Iterator[Episo
             retire(worker)
             return
         worker.payload = payload
+        worker.started = time.monotonic()
 
     try:
         for _ in range(min(workers, len(payloads))):
             start()
         while busy := [w for w in pool if w.payload is not None]:
             waitables: list[Any] = [w.conn for w in busy] + [w.process.sentinel for w in busy]
-            ready = multiprocessing.connection.wait(waitables)
+            wait_s = None
+            if timeout_s is not None:
+                wait_s = max(0.0, min(w.started for w in busy) + timeout_s - time.monotonic())
+            ready = multiprocessing.connection.wait(waitables, timeout=wait_s)
             for worker in busy:
                 payload = worker.payload
                 assert payload is not None
@@ -640,6 +647,10 @@ def run_pool(payloads: Sequence[dict[str, Any]], workers: int) -> Iterator[Episo
                     yield _failed_outcome(
                         payload, f"the worker process running this episode died (exit code {code})"
                     )
+                elif timeout_s is not None and time.monotonic() - worker.started > timeout_s:
+                    worker.process.terminate()
+                    retire(worker)
+                    yield _failed_outcome(payload, f"timed out after {timeout_s:g} s (killed)")
     finally:
         for worker in pool:
             with contextlib.suppress(OSError):
@@ -802,6 +813,7 @@ def run_campaign(
     progress: bool = True,
     command: Sequence[str] | None = None,
     threads_per_worker: int | None = None,
+    timeout_s: float | None = None,
 ) -> CampaignSummary:
     """Run (or resume) a campaign in `out`, appending one line per finished episode.
 
@@ -818,6 +830,8 @@ def run_campaign(
         threads_per_worker: Thread cap of numpy/BLAS, OpenCV and llvmpipe in each worker
             (default 1: parallelism comes from running one episode per core; a second thread
             makes one episode only ~5 % faster, see docs/campaign.md).
+        timeout_s: Wall-clock limit of one episode on the pool [s]; an episode over it is
+            killed and recorded as an error (None: no limit; not applied on Ray).
 
     Raises:
         CampaignError: DIR holds results of a different scenario under the same key, another
@@ -825,6 +839,8 @@ def run_campaign(
     """
     if workers is not None and workers < 1:
         raise CampaignError(f"--workers must be >= 1, got {workers}")
+    if timeout_s is not None and timeout_s <= 0:
+        raise CampaignError(f"--timeout must be > 0 s, got {timeout_s}")
     if threads_per_worker is not None and threads_per_worker < 1:
         raise CampaignError(f"--threads-per-worker must be >= 1, got {threads_per_worker}")
     if ray and not ray_available():
@@ -883,7 +899,7 @@ def run_campaign(
             outcomes = (
                 run_ray(payloads, ray_address, n_workers if workers else None)
                 if ray
-                else run_pool(payloads, n_workers)
+                else run_pool(payloads, n_workers, timeout_s)
             )
             for outcome in outcomes:
                 writer.write(outcome.line)

@@ -66,7 +66,9 @@ class _FakeResult:
 def fake_episode(
     scenario: Any, seed: int, out: Path | None = None, video: bool = False, progress: Any = None
 ) -> _FakeResult:
-    """Deterministic blooms; seed 66 raises, seed 67 kills its worker process."""
+    """Deterministic blooms; seed 66 raises, 67 kills its worker process, 68 hangs."""
+    if seed == 68:
+        time.sleep(120)
     if seed == 66:
         raise RuntimeError("fake failure in the episode")
     if seed == 67:
@@ -287,6 +289,16 @@ def test_pool_records_errors_and_dead_workers_and_goes_on(tmp_path: Path) -> Non
     assert {f.name for f in files} == {"report.csv", "success_vs_plant.blooms.png"}
     table = format_table(report)
     assert "plant.blooms=3" in table and "4 episode(s) raised" in table
+
+
+def test_pool_kills_an_episode_over_the_timeout(tmp_path: Path) -> None:
+    plan = make_plan(["rose_default"], (68, 0))
+    t0 = time.monotonic()
+    summary = run_campaign(plan, tmp_path, workers=1, episode_fn=FAKE, progress=False, timeout_s=6)
+    assert time.monotonic() - t0 < 60 and (summary.ran, summary.errors) == (2, 1)
+    records = latest_records(load_records(tmp_path / "episodes.jsonl"))
+    assert "timed out after 6 s" in records["rose_default|seed=68"]["error"]
+    assert not is_error(records["rose_default|seed=0"])  # a fresh worker took over
 
 
 def test_resume_refuses_an_edited_scenario(tmp_path: Path) -> None:

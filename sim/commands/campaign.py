@@ -33,9 +33,9 @@ def register(subparsers: Any) -> None:
         help="sweep a scenario parameter by dotted key, e.g. cameras.baseline_mm=50,100,200 "
         "(values are TOML: [0.5, 1.0], true, multi); repeat for a cross product",
     )  # fmt: skip
-    p.add_argument("--out", type=Path, required=True, help="campaign directory")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="campaign directory")
     p.add_argument(
-        "--workers", type=int, default=None,
+        "--workers", type=int, default=None, metavar="N",
         help=f"worker processes (default: one per core, {os.cpu_count()} here); with --ray and no "
         "ADDRESS, the CPUs of the local Ray instance",
     )  # fmt: skip
@@ -49,6 +49,11 @@ def register(subparsers: Any) -> None:
         "--threads-per-worker", type=int, default=None, metavar="T",
         help="thread cap of numpy/BLAS, OpenCV and llvmpipe in each worker "
         "(default: 1; set OMP_NUM_THREADS etc. yourself to override per library)",
+    )  # fmt: skip
+    p.add_argument(
+        "--timeout", type=float, default=None, metavar="S",
+        help="kill an episode that runs longer than S seconds of wall time and record it as an "
+        "error (pool only; default: no limit)",
     )  # fmt: skip
     p.add_argument("--retry-errors", action="store_true", help="rerun episodes recorded as errors")
     p.add_argument(
@@ -106,6 +111,7 @@ def run_campaign_command(args: argparse.Namespace) -> int:
         episode_fn=args.episode_fn or DEFAULT_EPISODE_FN,
         retry_errors=args.retry_errors,
         threads_per_worker=args.threads_per_worker,
+        timeout_s=args.timeout,
         progress=not args.quiet,
         command=["harvest", *sys.argv[1:]] if sys.argv[0].endswith("harvest") else None,
     )
