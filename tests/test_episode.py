@@ -55,8 +55,8 @@ def test_jaws_on_a_stem_cut_it_and_friction_carries_the_bloom_to_the_bin() -> No
     """Driven to the true cut point (a physics test: the controller never sees the truth)."""
     w, truth = _world()
     try:
-        reachable = sorted(range(len(truth)), key=lambda i: truth[i].position[2])
-        i = reachable[len(reachable) // 2]
+        # The unit nearest the harvester: no other stem stands between the jaws and its stem.
+        i = min(range(len(truth)), key=lambda k: np.hypot(*truth[k].cut_point[:2]))
         cuts = _run_plan(w, np.array(truth[i].cut_point))
         assert cuts == [i]  # only that stem, and it is cut
         assert not w.data.eq_active[w.cutter.weld[i]]
