@@ -16,7 +16,7 @@ import math
 import time
 import traceback
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -33,6 +33,7 @@ from robot import (
     RobotError,
     order_targets,
     plan_harvest,
+    plan_trajectory,
     solve_ik,
 )
 from robot.arm import servo_ctrl
@@ -57,11 +58,16 @@ CLIPPER_ACTUATOR = f"{ARM_PREFIX}clipper"
 DROP_HEIGHT_M = 0.42
 # A target within this of an already attempted one is the same unit seen again [m].
 SAME_UNIT_M = 0.04
+# Attempts per unit: a unit still there after a missed cut is tried once more, from another
+# approach pitch and a little deeper (real harvesters retry too).
+MAX_ATTEMPTS = 2
+RETRY_DEEPER_M = 0.01
 # Time given at the end for dropped blooms to come to rest [s].
 FINAL_SETTLE_S = 0.6
 # Moves to and from the plant pass through a folded pose 0.25 m from the yaw axis: the shrub's
 # front face stands >= 0.3 m away (distance 0.62 m - canopy radius 0.25 m - leaves).
 HARVEST_CONFIG = HarvestConfig(transit_radius_m=0.25, carry_acceleration_scale=0.5)
+RETRY_CONFIG = replace(HARVEST_CONFIG, pitches=(0.3, -0.3, 0.6, 0.0, -0.6, 0.9))
 VIDEO_FPS = 20
 VIDEO_SIZE = (480, 360)
 
@@ -101,6 +107,7 @@ class _World:
     next_frame_s: float = 0.0
     steps: int = 0
     truth0: list[BloomTruth] = field(default_factory=list)  # for scoring only
+    park: np.ndarray = field(default_factory=lambda: np.zeros(4))
     wall: dict[str, float] = field(
         default_factory=lambda: {"physics": 0.0, "rendering": 0.0, "vision": 0.0, "planning": 0.0}
     )
@@ -197,6 +204,23 @@ def _execute(w: _World, plan: HarvestPlan, time_limit_s: float) -> tuple[list[in
     return cuts, True
 
 
+def _park(w: _World, time_limit_s: float) -> bool:
+    """Move to the park pose (jaws open) if not there; False when time ran out."""
+    q = w.q()
+    if np.max(np.abs(q - w.park)) < 1e-3:
+        return True
+    tr = plan_trajectory(q, w.park, w.arm.limits)
+    ctrl = servo_ctrl(w.arm, tr.q, tr.qd, tr.qdd)
+    cuts: list[int] = []
+    for k in range(1, len(tr.t)):
+        if w.data.time >= time_limit_s:
+            return False
+        w.data.ctrl[w.act] = ctrl[k]
+        _step(w, None, cuts)
+    _check_state(w)
+    return True
+
+
 def _hold(w: _World, seconds: float) -> list[int]:
     cuts: list[int] = []
     for _ in range(round(seconds / w.model.opt.timestep)):
@@ -273,6 +297,7 @@ def _setup(scenario: Scenario, seed: int, video: bool) -> _World:
         base_light=model.light_diffuse[key_light].copy(),
         video=[] if video else None,
         video_renderer=video_renderer,
+        park=park,
     )
 
 
@@ -289,6 +314,14 @@ def _associate(truth: list[BloomTruth], points: list[np.ndarray], crop: str) -> 
     big = 1e6
     rows, cols = linear_sum_assignment(np.where(cost <= gate[:, None], cost, big))
     return {int(r): int(c) for r, c in zip(rows, cols, strict=True) if cost[r, c] <= gate[r]}
+
+
+def _nearest_unit(truth: list[BloomTruth], p: np.ndarray, crop: str) -> int | None:
+    """The unit a target was meant for: the nearest within the association gate, or None."""
+    got = _associate(truth, [p], crop)
+    if not got:
+        return None
+    return next(iter(got))
 
 
 def _detected(truth: list[BloomTruth], loc: Localization, rig: Rig) -> list[bool]:
@@ -327,7 +360,9 @@ def _score(
     # Association against the initial scene (where the units were when first seen).
     est_points = [np.array(a.target.position) for a in attempts]
     first_points = [np.array(t.position) for t in first_targets]
-    by_attempt = _associate(initial, est_points, crop)
+    intended = [_nearest_unit(initial, p, crop) for p in est_points]
+    # Each unit's last attempt (a retry supersedes the first try).
+    by_attempt = {i: k for k, i in enumerate(intended) if i is not None}
     by_first = _associate(initial, first_points, crop)
     detected = _detected(initial, first, w.rig)
     cut_by = {i: a for a in attempts for i in a.cut}
@@ -385,8 +420,7 @@ def _score(
             )
         )
     false_targets = len(first_points) - len(by_first)
-    target_of = {by_attempt[i]: i for i in by_attempt}
-    knocked = sum(1 for k, a in enumerate(attempts) for i in a.cut if target_of.get(k) != i)
+    knocked = sum(1 for k, a in enumerate(attempts) for i in a.cut if intended[k] != i)
     return results, false_targets, knocked
 
 
@@ -463,6 +497,9 @@ def _run(
             cut_now = w.to_arm(w.data.site_xpos[w.model.site(f"{ARM_PREFIX}cut_point").id])
             order = order_targets([w.to_arm(np.array(t.cut)) for t in pending], start=cut_now)
             target = pending.pop(order[0])
+            seen_before = _tries(tried, target)
+            if seen_before:
+                target = _deeper_target(target, harvester, RETRY_DEEPER_M)
             tried.append(np.array(target.position))
             attempt = _Attempt(target=target, start_s=float(w.data.time))
             attempts.append(attempt)
@@ -473,7 +510,7 @@ def _run(
                     w.to_arm(np.array(target.cut)),
                     drop,
                     clipper_start=float(w.data.ctrl[w.clipper_act]),
-                    config=HARVEST_CONFIG,
+                    config=RETRY_CONFIG if seen_before else HARVEST_CONFIG,
                 )
             except (PlanningError, RobotError):
                 attempt.failure = "unreachable"
@@ -486,16 +523,17 @@ def _run(
                 timed_out = True
                 break
             attempt.end_s = float(w.data.time)
+            # The drop pose may be another IK branch than the park pose (an arm over the top
+            # stands in the cameras' view): go back to park before looking again.
+            if not _park(w, limit):
+                timed_out = True
+                break
             if progress is not None:
                 progress(len(attempts), len(attempts) + len(pending), target_label(attempt))
-            # The scene changed: look again, keep what is new (not a unit already tried).
+            # The scene changed: look again; keep what is new or tried fewer than MAX_ATTEMPTS.
             loc, _ = _perceive(w, crop, scenario)
             fresh = harvest_targets(loc.targets, crop, scenario.plant, harvester)
-            pending = [
-                t
-                for t in fresh
-                if all(np.linalg.norm(np.array(t.position) - p) > SAME_UNIT_M for p in tried)
-            ]
+            pending = [t for t in fresh if _tries(tried, t) < MAX_ATTEMPTS]
         cuts = _hold(w, FINAL_SETTLE_S)
         if attempts:
             attempts[-1].cut += cuts
@@ -519,6 +557,19 @@ def _run(
     return EpisodeResult(
         scenario=scenario.to_dict(), seed=seed, blooms=tuple(blooms), summary=summary, error=error
     )
+
+
+def _tries(tried: list[np.ndarray], t: HarvestTarget) -> int:
+    """How often a unit at this target's place was tried already."""
+    p = np.array(t.position)
+    return sum(1 for q in tried if np.linalg.norm(p - q) <= SAME_UNIT_M)
+
+
+def _deeper_target(t: HarvestTarget, harvester: tuple[float, ...], by: float) -> HarvestTarget:
+    cut = np.array(t.cut)
+    away = (cut - np.array(harvester)) * np.array([1.0, 1.0, 0.0])
+    cut = cut + by * away / max(float(np.linalg.norm(away)), 1e-9)
+    return replace(t, cut=(float(cut[0]), float(cut[1]), float(cut[2])))
 
 
 def target_label(a: _Attempt) -> str:

@@ -68,9 +68,7 @@ def test_jaws_on_a_stem_cut_it_and_friction_carries_the_bloom_to_the_bin() -> No
         arm_bodies = {b for b in range(w.model.nbody) if w.model.body(b).name.startswith("arm/")}
         for e in range(w.model.neq):
             if w.data.eq_active[e] and w.model.eq_type[e] == mujoco.mjtEq.mjEQ_WELD:
-                assert {int(w.model.eq_obj1id[e]), int(w.model.eq_obj2id[e])}.isdisjoint(
-                    arm_bodies
-                )
+                assert {int(w.model.eq_obj1id[e]), int(w.model.eq_obj2id[e])}.isdisjoint(arm_bodies)
     finally:
         w.renderer.close()
 
