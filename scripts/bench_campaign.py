@@ -24,6 +24,7 @@ import statistics
 import sys
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 
 from sim.campaign import load_records, make_plan, parse_sweep, run_campaign
@@ -45,6 +46,10 @@ def _own_cpu_s() -> float:
     own = resource.getrusage(resource.RUSAGE_SELF)
     kids = resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _stamp(times: list[float], outcome: object) -> None:
+    times.append(time.perf_counter())
 
 
 def _wait_idle(limit_s: float, busy_cores: float = 0.15) -> float:
@@ -91,6 +96,7 @@ def main() -> int:
     rates: dict[str, list[float]] = {c: [] for c in counts}
     episode_wall: dict[str, list[float]] = {c: [] for c in counts}
     foreign: dict[str, list[float]] = {c: [] for c in counts}
+    steadies: dict[str, list[float]] = {c: [] for c in counts}
     print(f"{os.cpu_count()} cores; scenario {scenario.name} with {', '.join(sets)}; "
           f"{len(plan.episodes)} episodes a run")  # fmt: skip
     # Alternate worker counts so that a change in machine load hits both alike.
@@ -101,10 +107,11 @@ def main() -> int:
             for attempt in range(1, args.attempts + 1):
                 before = _wait_idle(args.wait_idle)
                 with tempfile.TemporaryDirectory(prefix="bench_campaign_") as tmp:
+                    done_at: list[float] = []
                     busy0, own0, t0 = _cpu_busy_s(), _own_cpu_s(), time.perf_counter()
                     summary = run_campaign(
                         plan, Path(tmp), workers=workers, threads_per_worker=threads,
-                        progress=False,
+                        progress=False, on_outcome=partial(_stamp, done_at),
                     )  # fmt: skip
                     wall = time.perf_counter() - t0
                     busy, own = _cpu_busy_s() - busy0, _own_cpu_s() - own0
@@ -113,39 +120,50 @@ def main() -> int:
                     print(f"{summary.errors} episodes raised", file=sys.stderr)
                     return 1
                 rate = 60.0 * len(plan.episodes) / wall
+                # Steady state: episodes finished after the first round (which carries the
+                # workers' start-up), over the time they took.
+                n = len(done_at)
+                steady = 60.0 * (n - workers) / (done_at[-1] - done_at[workers - 1])
                 other = max(0.0, busy - own) / wall
                 clean = other <= args.max_foreign
                 print(
                     f"repeat {repeat + 1}.{attempt}: {config:>4} workers: {wall:6.1f} s,"
-                    f" {rate:5.1f} episodes/min, ours {own / wall:.2f} cores,"
-                    f" foreign {other:.2f} cores (before: {before:.2f})"
-                    + ("" if clean else "  [disturbed]")
+                    f" {rate:5.1f} episodes/min (steady {steady:5.1f}),"
+                    f" ours {own / wall:.2f} cores, foreign {other:.2f} cores"
+                    f" (before: {before:.2f})" + ("" if clean else "  [disturbed]")
                 )
                 if clean:
                     break
             rates[config].append(rate)
+            steadies[config].append(steady)
             foreign[config].append(other)
             episode_wall[config] += [r["summary"]["wall_time_s"] for r in records]
 
     base = statistics.median(rates[counts[0]])
+    base_steady = statistics.median(steadies[counts[0]])
     print()
     print(f"median of {args.repeats} runs")
-    print("workers(xthreads)  episodes/min  speed-up  episode wall s  foreign cores")
+    print("workers(xthreads)  episodes/min  speed-up  steady/min  speed-up  episode wall s"
+          "  foreign cores")  # fmt: skip
     figures: dict[str, dict[str, float]] = {}
     for c in counts:
         med = statistics.median(rates[c])
         ep = statistics.median(episode_wall[c])
         fo = statistics.median(foreign[c])
-        print(f"{c:>17}  {med:12.1f}  {med / base:7.2f}x  {ep:14.2f}  {fo:13.2f}")
+        st = statistics.median(steadies[c])
+        print(f"{c:>17}  {med:12.1f}  {med / base:7.2f}x  {st:10.1f}  {st / base_steady:7.2f}x"
+              f"  {ep:14.2f}  {fo:13.2f}")  # fmt: skip
         figures[c] = {
             "episodes_per_min": med, "speedup": med / base, "episode_wall_s": ep,
+            "steady_episodes_per_min": st, "steady_speedup": st / base_steady,
             "foreign_cores": fo,
         }  # fmt: skip
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1) + "\n", encoding="utf-8")
     if "2" in figures and counts[0] == "1":
-        ok = figures["2"]["speedup"] >= 1.7
-        print(f"target 2 workers >= 1.7x one: {'met' if ok else 'NOT met'}")
+        for what in ("speedup", "steady_speedup"):
+            ok = figures["2"][what] >= 1.7
+            print(f"target 2 workers >= 1.7x one ({what}): {'met' if ok else 'NOT met'}")
     return 0
 
 

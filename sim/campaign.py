@@ -814,6 +814,7 @@ def run_campaign(
     command: Sequence[str] | None = None,
     threads_per_worker: int | None = None,
     timeout_s: float | None = None,
+    on_outcome: Callable[[EpisodeOutcome], None] | None = None,
 ) -> CampaignSummary:
     """Run (or resume) a campaign in `out`, appending one line per finished episode.
 
@@ -832,6 +833,7 @@ def run_campaign(
             makes one episode only ~5 % faster, see docs/campaign.md).
         timeout_s: Wall-clock limit of one episode on the pool [s]; an episode over it is
             killed and recorded as an error (None: no limit; not applied on Ray).
+        on_outcome: Called with each outcome after its line is on disk (e.g. for timing).
 
     Raises:
         CampaignError: DIR holds results of a different scenario under the same key, another
@@ -903,6 +905,8 @@ def run_campaign(
             )
             for outcome in outcomes:
                 writer.write(outcome.line)
+                if on_outcome is not None:
+                    on_outcome(outcome)
                 ran += 1
                 errors += outcome.error
                 bar.update(1)
