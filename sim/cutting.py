@@ -106,6 +106,20 @@ class Cutter:
         inside = -PAD_HALF_LENGTH_M - THROAT_M <= local[0] <= PAD_HALF_LENGTH_M
         return bool(inside and abs(local[2]) <= PAD_HALF_HEIGHT_M + 0.01)
 
+    def _closed_gap(self, data: mujoco.MjData, stub: int, radius: float) -> float:
+        """The pad gap [m] at which the jaws count as closed on a stub.
+
+        A stem tilted across the jaws (in the plane of the closing direction) touches the pads'
+        upper and lower edges, which hold apart by more than its diameter:
+        2 r / cos(t) + pad height x tan(t), t its tilt from the pads' plane.
+        """
+        R = data.site_xmat[self.cut_point].reshape(3, 3)
+        a = R.T @ data.geom_xmat[stub].reshape(3, 3)[:, 2]  # stub axis, clipper frame
+        cos_t = float(np.sqrt(a[0] ** 2 + a[2] ** 2))
+        tan_t = abs(float(a[1])) / max(cos_t, 1e-6)
+        held = 2.0 * radius / max(cos_t, 1e-6) + 2.0 * PAD_HALF_HEIGHT_M * tan_t
+        return held + 2.0 * CLOSED_MARGIN_M
+
     def step(self, data: mujoco.MjData, target: int | None, log: ContactLog) -> list[int]:
         """Record damage contacts and cut every stem the jaws have closed on; return the cut ones.
 
@@ -134,7 +148,7 @@ class Cutter:
             along = np.abs(np.einsum("ij,ij->i", pos[on] - data.geom_xpos[g], axis))
             inside = along <= self.stub_half_length[g] - END_MARGIN_M
             pads = set(arm[on][(near <= CUT_TOLERANCE_M) & inside].tolist())
-            closed = gap <= 2.0 * (self.stem_radius[i] + CLOSED_MARGIN_M)
+            closed = gap <= self._closed_gap(data, g[0], self.stem_radius[i])
             if closed and pads >= set(self.pads.tolist()) and self._between_jaws(data, g[0]):
                 data.eq_active[self.weld[i]] = False
                 cut.append(int(i))

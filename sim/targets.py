@@ -29,6 +29,9 @@ ROSE_AIM_ABOVE_CUT_M = 0.008
 # a litchi's twig rises above the cluster's middle, behind the fruit in view. The cut point is
 # sent this much farther from the harvester, horizontally [m].
 DEPTH_BIAS_M = {"rose": 0.01, "litchi": 0.012}
+# The highest fruit in view is often not the cluster's top one (hidden behind): estimated litchi
+# cut points came out 16 mm low on average (12 seeds of litchi_default), so aim this much higher.
+LITCHI_AIM_UP_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -93,7 +96,7 @@ def litchi_targets(targets: Sequence[Target], plant: PlantConfig) -> list[Harves
         centre = members.mean(axis=0)
         # Rachis top 12 mm above the highest fruit's top, the cut 4 cm above (litchi.py).
         top = members[:, 2].max() + r + 0.012
-        cut = np.array([centre[0], centre[1], top + CUT_ABOVE_CLUSTER_M])
+        cut = np.array([centre[0], centre[1], top + CUT_ABOVE_CLUSTER_M + LITCHI_AIM_UP_M])
         cams = sorted({c for i in idx for c in targets[int(i)].cameras})
         out.append(
             HarvestTarget(
