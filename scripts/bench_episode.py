@@ -12,8 +12,9 @@ import statistics
 import sys
 from collections import Counter
 
-from sim.episode import run_episode, success_interval
+from sim.episode import run_episode
 from sim.scenario import load_scenario
+from sim.stats import wilson_interval
 
 
 def main() -> int:
@@ -33,7 +34,7 @@ def main() -> int:
               f"wall {sm['wall_time_s']:.1f} s {sm['wall_split_s']}", flush=True)  # fmt: skip
     harvested = sum(r["summary"]["harvested"] for r in rows)
     total = sum(r["summary"]["total"] for r in rows)
-    ci = success_interval(harvested, total)
+    ci = wilson_interval(harvested, total)
     cycles = [b["cycle_time_s"] for r in rows for b in r["blooms"] if b["cycle_time_s"]]
     rtf = [r["summary"]["sim_time_s"] / r["summary"]["wall_time_s"] for r in rows]
     split = {

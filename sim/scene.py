@@ -24,7 +24,7 @@ from dm_control import mjcf
 from sim.errors import SceneError
 from sim.plants.litchi import build_litchi
 from sim.plants.rose import build_rose
-from sim.plants.spec import BloomSpec, PlantSpec
+from sim.plants.spec import BloomSpec, GeomSpec, PlantSpec
 from sim.scenario import CameraConfig, LightingConfig, PlantConfig, Scenario
 from sim.seeding import streams
 
@@ -222,18 +222,20 @@ def _add_overview_camera(root: mjcf.RootElement, plant: PlantSpec) -> None:
     )
 
 
-def _geom_attrs(g_type: str, size: tuple[float, ...], rgba: tuple[float, ...]) -> dict[str, object]:
-    return {"type": g_type, "size": list(size), "rgba": list(rgba)}
+def _geom_attrs(g: GeomSpec) -> dict[str, object]:
+    """MJCF attributes of a plant geom: type, size, colour and placement."""
+    attrs: dict[str, object] = {"type": g.type, "size": list(g.size), "rgba": list(g.rgba)}
+    if g.fromto is not None:
+        attrs["fromto"] = list(g.fromto)
+    else:
+        attrs["pos"], attrs["quat"] = list(g.pos), list(g.quat)
+    return attrs
 
 
 def _add_plant(root: mjcf.RootElement, plant: PlantSpec) -> tuple[tuple[str, ...], tuple[str, ...]]:
     body = root.worldbody.add("body", name="plant")
     for i, g in enumerate(plant.geoms):
-        attrs = _geom_attrs(g.type, g.size, g.rgba)
-        if g.fromto is not None:
-            attrs["fromto"] = list(g.fromto)
-        else:
-            attrs["pos"], attrs["quat"] = list(g.pos), list(g.quat)
+        attrs = _geom_attrs(g)
         thin = g.size[0] < SHOOT_RADIUS_M
         dclass = "leaf" if g.role == "leaf" else ("shoot" if thin else "stem")
         body.add("geom", name=f"{g.role}_{i}", dclass=dclass, **attrs)
@@ -259,11 +261,7 @@ def _add_bloom(root: mjcf.RootElement, bloom: BloomSpec) -> str:
     body = root.worldbody.add("body", name=bloom.id, pos=list(bloom.pos), quat=list(bloom.quat))
     body.add("freejoint", name=f"{bloom.id}_free")
     for i, g in enumerate(bloom.geoms):
-        attrs = _geom_attrs(g.type, g.size, g.rgba)
-        if g.fromto is not None:
-            attrs["fromto"] = list(g.fromto)
-        else:
-            attrs["pos"], attrs["quat"] = list(g.pos), list(g.quat)
+        attrs = _geom_attrs(g)
         if g.role == "pedicel":
             # Hair-thin fruit stalks bend around anything; pinched as rigid capsules between
             # the pads they would be squeezed out violently.

@@ -13,8 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from sim.episode import run_episode, success_interval
+from sim.episode import run_episode
 from sim.scenario import load_scenario
+from sim.stats import wilson_interval
 
 BASELINES = json.loads((Path(__file__).parent / "baselines" / "success.json").read_text())
 
@@ -30,7 +31,7 @@ def test_success_rate_holds(name: str) -> None:
         harvested += summary.harvested
         total += summary.total
     assert total == base["total"]
-    _, upper = success_interval(harvested, total)
+    _, upper = wilson_interval(harvested, total)
     baseline_rate = base["harvested"] / base["total"]
     assert baseline_rate <= upper, (
         f"{name}: {harvested}/{total} harvested, baseline {base['harvested']}/{base['total']}"
