@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "sim.commands.run",
     "sim.commands.vision",
     "sim.commands.campaign",
+    "sim.commands.experiment",
 )
 
 USER_ERRORS = (HarvestError, VisionError, RobotError)
