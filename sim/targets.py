@@ -29,9 +29,10 @@ ROSE_AIM_ABOVE_CUT_M = 0.008
 # a litchi's twig rises above the cluster's middle, behind the fruit in view. The cut point is
 # sent this much farther from the harvester, horizontally [m].
 DEPTH_BIAS_M = {"rose": 0.01, "litchi": 0.012}
-# The highest fruit in view is often not the cluster's top one (hidden behind): estimated litchi
-# cut points came out 16 mm low on average (12 seeds of litchi_default), so aim this much higher.
-LITCHI_AIM_UP_M = 0.01
+# The highest fruit in view is often not the cluster's top one, so estimated litchi cut points
+# come out 16 mm low on average (12 seeds of litchi_default); aiming 1 cm higher did not help
+# (81 vs 83 of 120 clusters over 20 seeds: more grips near the stub's top end tore out).
+LITCHI_AIM_UP_M = 0.0
 
 
 @dataclass(frozen=True)
