@@ -45,7 +45,14 @@ RIG_Z_M = 0.8  # rig height [m]
 HALF_FOV_X = 320.0 / 800.0  # tan of the half horizontal field of view (640 px, f = 800 px)
 HALF_FOV_Y = 240.0 / 800.0
 SHRUB: dict[str, Any] = {"blooms": 14, "canopy_radius_m": 0.2, "leaves": 320, "min_spacing_m": 0.08}
+QUICK_SHRUB: dict[str, Any] = {
+    "blooms": 6,
+    "canopy_radius_m": 0.2,
+    "leaves": 100,
+    "min_spacing_m": 0.08,
+}
 SHRUB_X_M = 0.62  # the shrub's axis (default plant distance from the arm) [m]
+UNOCCLUDED = 0.98  # visible fraction above which a bloom counts as not hidden by a cane
 F_PX = 800.0  # focal length of the default rig (640 x 480, fovy 33.4 deg) [px]
 
 # Rose paper, Tables 2-7 (for the side-by-side table in docs/RESULTS.md and the plot).
@@ -70,12 +77,14 @@ class Trial:
         baseline_mm: Stereo baseline [mm].
         distance_mm: Rig-to-bloom (depth) or rig-to-shrub-axis (shrub) distance [mm].
         rep: Replication index (also the scene seed).
+        quick: Shrub trials use the smaller `QUICK_SHRUB` (faster to render).
     """
 
     kind: str
     baseline_mm: float
     distance_mm: float
     rep: int
+    quick: bool = False
 
 
 def _depth_scenario(t: Trial) -> dict[str, Any]:
@@ -107,7 +116,7 @@ def _shrub_scenario(t: Trial) -> dict[str, Any]:
     D = t.distance_mm / 1000.0
     return {
         "name": "stereo_error_shrub",
-        "plant": dict(SHRUB, distance_m=SHRUB_X_M),
+        "plant": dict(QUICK_SHRUB if t.quick else SHRUB, distance_m=SHRUB_X_M),
         "cameras": {
             "baseline_mm": t.baseline_mm,
             "position_m": [SHRUB_X_M - D, 0.0, RIG_Z_M],
@@ -172,7 +181,7 @@ def run_trial(t: Trial) -> Row:
 
 def _design(options: Options) -> tuple[tuple[float, ...], tuple[float, ...], int, int]:
     if options.quick:
-        return (50.0, 200.0), (500.0, 1250.0), options.reps or 3, 1
+        return (50.0, 200.0), (500.0, 1250.0), options.reps or 2, 1
     return BASELINES_MM, DISTANCES_MM, options.reps or REPS, SHRUB_REPS
 
 
@@ -189,7 +198,10 @@ def run(options: Options) -> Outcome:
     baselines, distances, reps, shrub_reps = _design(options)
     trials = [Trial("depth", b, d, r) for b in baselines for d in distances for r in range(reps)]
     trials += [
-        Trial("shrub", b, d, r) for b in baselines for d in distances for r in range(shrub_reps)
+        Trial("shrub", b, d, r, options.quick)
+        for b in baselines
+        for d in distances
+        for r in range(shrub_reps)
     ]
     results = parallel_map(
         run_trial, trials, options.workers, "stereo-error scenes", options.progress
@@ -213,6 +225,11 @@ def run(options: Options) -> Outcome:
                     "mean_true_depth_mm": _mean([r["true_depth_mm"] for r in rs]),
                     "mean_depth_error_mm": _mean([r["depth_error_mm"] for r in ok]),
                     "mean_signed_depth_error_mm": _mean([r["signed_depth_error_mm"] for r in ok]),
+                    # blooms nothing hides (>= 98 % visible in both cameras): no cane in front
+                    "n_unoccluded": len([r for r in ok if r["visible"] >= UNOCCLUDED]),
+                    "mean_depth_error_unoccluded_mm": _mean(
+                        [r["depth_error_mm"] for r in ok if r["visible"] >= UNOCCLUDED]
+                    ),
                     "mean_x_error_mm": _mean([r["x_error_mm"] for r in ok]),
                     "var_x_error_mm2": _var([r["x_error_mm"] for r in ok]),
                     "mean_y_error_mm": _mean([r["y_error_mm"] for r in ok]),
@@ -287,6 +304,7 @@ def run(options: Options) -> Outcome:
             ("missed", "miss", "d"),
             ("mean_depth_error_mm", "depth err", ".2f"),
             ("paper_depth_error_mm", "paper", ".2f"),
+            ("mean_depth_error_unoccluded_mm", "unocc.", ".2f"),
             ("mean_x_error_mm", "X err", ".2f"),
             ("var_x_error_mm2", "X var", ".2f"),
             ("mean_y_error_mm", "Y err", ".2f"),
