@@ -10,8 +10,10 @@ X (horizontal) and Y (vertical) [mm]. A bloom the pipeline does not localise cou
 (reported, not part of the means).
 
 Matching trials (Table 7): a whole shrub (`SHRUB` blooms and leaves) with the rig `distance`
-from the shrub's axis; a bloom that both cameras see at least half of is unmatched when no
-target lies within 25 mm of it (as scripts/bench_vision.py scores).
+from the shrub's axis; a bloom the left camera sees at least half of (the paper's objects:
+flowers found in the image) is unmatched when no target lies within 25 mm of it (as
+scripts/bench_vision.py scores). `unmatched_both_pct` counts only blooms both cameras see at
+least half of (occlusion in the right view left out).
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from sim.experiments.common import (
 BASELINES_MM = (50.0, 100.0, 200.0)  # rose paper, factor 1
 DISTANCES_MM = (500.0, 750.0, 1000.0, 1250.0)  # rose paper, factor 2
 REPS = 21  # rose paper: 21 replications per cell
-SHRUB_REPS = 3  # whole-shrub scenes per cell (Table 7)
+SHRUB_REPS = 6  # whole-shrub scenes per cell (Table 7)
 MATCH_RADIUS_M = 0.025  # a target within 25 mm of a bloom matches it (bench_vision.py)
 RIG_X_M = -0.3  # the rig's x in the depth-error scenes (the default rig position) [m]
 RIG_Z_M = 0.8  # rig height [m]
@@ -168,14 +170,25 @@ def run_trial(t: Trial) -> Row:
             signed_depth_error_mm=float(d[2]),
         )
         return row
-    seen = [b for b in snap.truth if min(b.visible) >= 0.5]
-    matched = 0
-    for b in seen:
-        if len(est) and np.linalg.norm(est - np.array(b.position), axis=1).min() <= MATCH_RADIUS_M:
-            matched += 1
+
+    def hit(b: Any) -> bool:
+        p = np.array(b.position)
+        return bool(len(est)) and float(np.linalg.norm(est - p, axis=1).min()) <= MATCH_RADIUS_M
+
+    # the paper's objects: flowers found in the (left) image; a flower the right camera does
+    # not see (occluded there: more likely with a wider baseline) cannot be matched
+    left = [b for b in snap.truth if b.visible[0] >= 0.5]
+    both = [b for b in snap.truth if min(b.visible) >= 0.5]
     pos = np.array([b.position for b in snap.truth]).reshape(-1, 3)
     false = sum(1 for p in est if np.linalg.norm(pos - p, axis=1).min() > MATCH_RADIUS_M)
-    row.update(blooms=len(snap.truth), seen=len(seen), matched=matched, false_targets=false)
+    row.update(
+        blooms=len(snap.truth),
+        seen=len(left),
+        matched=sum(map(hit, left)),
+        seen_both=len(both),
+        matched_both=sum(map(hit, both)),
+        false_targets=false,
+    )
     return row
 
 
@@ -244,6 +257,9 @@ def run(options: Options) -> Outcome:
                     "shrub_seen": seen,
                     "shrub_matched": matched,
                     "unmatched_pct": 100.0 * (seen - matched) / seen if seen else float("nan"),
+                    "unmatched_both_pct": _pct_missing(
+                        sum(r["seen_both"] for r in sh), sum(r["matched_both"] for r in sh)
+                    ),
                     "shrub_false_targets": sum(r["false_targets"] for r in sh),
                     "paper_depth_error_mm": _paper(PAPER_DEPTH_MM, b, d),
                     "paper_unmatched_pct": _paper(PAPER_UNMATCHED_PCT, b, d),
@@ -313,6 +329,7 @@ def run(options: Options) -> Outcome:
             ("paper_implied_disparity_error_px", "paper px", ".2f"),
             ("unmatched_pct", "unmatched %", ".1f"),
             ("paper_unmatched_pct", "paper %", ".1f"),
+            ("unmatched_both_pct", "unm. both %", ".1f"),
         ],
     )
     if anova:
@@ -335,6 +352,10 @@ def run(options: Options) -> Outcome:
                 f"{x['label']} {x['mean']:.2f}{x['letters']}" for x in g
             )
     return Outcome("stereo-error", doc, tuple(cells), table, extra_csv={"trials": tuple(results)})
+
+
+def _pct_missing(seen: int, matched: int) -> float:
+    return 100.0 * (seen - matched) / seen if seen else float("nan")
 
 
 def _disparity_px(depth_error_mm: float | None, b: float, d: float) -> float | None:
