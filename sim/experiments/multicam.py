@@ -224,6 +224,10 @@ def evaluate(cfg: Config) -> list[Row]:
                 "false_positive_rate": fp / max(1, n_loc),
                 "false_negative_rate": (n_target - tp) / max(1, n_target),
                 "mean_error_mm": float(err_mm.mean()) if len(err_mm) else float("nan"),
+                # cameras (reference included) of each correct localisation
+                "mean_cameras_used": float(use[loc & correct].sum(-1).mean())
+                if (loc & correct).any()
+                else float("nan"),
                 "time_ms": proj["time_ms"],
                 "vectorised_time_ms": 1e3 * elapsed / T,
                 "matcher_false_positive_rate": proj["fp_rate"],
@@ -315,6 +319,7 @@ def run(options: Options) -> Outcome:
             ("false_positive_rate", "FP rate", ".3f"),
             ("false_negative_rate", "FN rate", ".3f"),
             ("mean_error_mm", "err mm", ".2f"),
+            ("mean_cameras_used", "cams used", ".2f"),
             ("time_ms", "ms/set", ".2f"),
             ("matcher_false_positive_rate", "FP match_multi", ".3f"),
             ("matcher_false_negative_rate", "FN match_multi", ".3f"),
