@@ -54,7 +54,8 @@ _THREAD_VARS = (
     "OPENBLAS_NUM_THREADS",
     "MKL_NUM_THREADS",
     "NUMEXPR_NUM_THREADS",
-    "LP_NUM_THREADS",  # Mesa llvmpipe's rasteriser threads
+    # Mesa llvmpipe's rasteriser threads, besides the calling thread (0: render in it).
+    "LP_NUM_THREADS",
 )
 
 
@@ -468,15 +469,18 @@ def _json_default(obj: Any) -> Any:
 def limit_threads(threads: int, force: bool = False) -> None:
     """Cap the threads of numpy/BLAS, OpenCV and llvmpipe in this process.
 
-    Episodes run in parallel, one per core, so each worker gets one thread by default.
+    Episodes run in parallel, one per core, so each worker gets one thread by default: then
+    llvmpipe rasterises in the calling thread (`LP_NUM_THREADS=0`; with 1 its extra thread
+    takes ~0.14 of a core and two workers on two cores slow each other by ~14 %).
     Variables the user set win unless `force`. Must run before numpy and the GL context are
     first used in the process.
     """
     for var in _THREAD_VARS:
+        value = str(threads - 1 if var == "LP_NUM_THREADS" else threads)
         if force:
-            os.environ[var] = str(threads)
+            os.environ[var] = value
         else:
-            os.environ.setdefault(var, str(threads))
+            os.environ.setdefault(var, value)
     try:
         import cv2
 
