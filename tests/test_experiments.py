@@ -135,7 +135,11 @@ def test_litchi_quick_structure() -> None:
     out = litchi.run(QUICK)
     rows = list(out.doc["rows"])
     classes = [r for r in rows if r["row"] == "class"]
-    assert [r["class"] for r in classes] == ["unoccluded", "partly occluded"]
+    assert [r["class"] for r in classes] == [
+        "unoccluded",
+        "partly occluded",
+        "clusters (any fruit)",
+    ]
     assert all(r["fruit"] > 0 for r in classes)
     assert all(0 <= r["recognition_pct"] <= 100 for r in classes)
     dist = [r for r in rows if r["row"] == "distance"]

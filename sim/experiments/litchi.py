@@ -51,6 +51,7 @@ PAPER = {
     "partly occluded": {"recognition_pct": 97.5, "matched_pct": 94.0},
 }
 PAPER_MAX_ERROR_MM = 15.0
+CLUSTER_MATCH_M = 0.025  # a target this near one of a cluster's fruit finds the cluster [m]
 
 
 @dataclass(frozen=True)
@@ -86,7 +87,9 @@ def run_trial(t: Trial) -> list[Row]:
     seed = 1000 * t.rep + int(t.distance_mm) + t.leaves
     snap = take_snapshot(sc, seed, overview=False, truth=False)
     model, data, rig = snap.model, snap.data, snap.rig
-    geoms = [int(g) for ids in target_geoms(model, snap.scene) for g in ids]
+    groups = target_geoms(model, snap.scene)
+    geoms = [int(g) for ids in groups for g in ids]
+    cluster_of = [ci for ci, ids in enumerate(groups) for _ in ids]
     with SceneRenderer(model, sc.cameras.width, sc.cameras.height, shadows=False) as r:
         vis = visibility(r, data, snap.scene.rig_cameras, [np.array([g]) for g in geoms])
     mujoco.mj_forward(model, data)
@@ -113,8 +116,10 @@ def run_trial(t: Trial) -> list[Row]:
                 bool(len(cents)) and float(np.linalg.norm(cents - uv, axis=1).min()) <= r_px
             )
         err = None
+        near = False
         if len(est):
             dists = np.linalg.norm(est - c, axis=1)
+            near = bool(dists.min() <= CLUSTER_MATCH_M)
             j = int(np.argmin(dists))
             nearest = int(np.argmin(np.linalg.norm(centres - est[j], axis=1)))
             if dists[j] <= rad and nearest == k:
@@ -124,12 +129,14 @@ def run_trial(t: Trial) -> list[Row]:
                 "distance_mm": t.distance_mm,
                 "leaves": t.leaves,
                 "rep": t.rep,
+                "cluster": cluster_of[k],
                 "class": cls,
                 "visible": v,
                 "depth_mm": float(rig[0].depth(c[None])[0]) * 1e3,
                 "recognised_left": recog[0],
                 "recognised_right": recog[1],
                 "matched": err is not None,
+                "target_within_25mm": near,
                 "error_mm": err,
             }
         )
@@ -164,6 +171,36 @@ def run(options: Options) -> Outcome:
                 "paper_matched_pct": PAPER[cls]["matched_pct"],
             }
         )
+    # the harvester's unit, a cluster: recognised in an image when any of its fruit is,
+    # matched when a target lies within 25 mm of one of its fruit (scripts/bench_vision.py;
+    # the episode cuts the cluster's stalk)
+    clusters: dict[tuple[Any, ...], list[Row]] = {}
+    for f in fruit:
+        clusters.setdefault((f["distance_mm"], f["leaves"], f["rep"], f["cluster"]), []).append(f)
+    rec_l = [any(f["recognised_left"] for f in fs) for fs in clusters.values()]
+    rec_r = [any(f["recognised_right"] for f in fs) for fs in clusters.values()]
+    both_c = [lft and rgt for lft, rgt in zip(rec_l, rec_r, strict=True)]
+    match_c = [any(f["target_within_25mm"] for f in fs) for fs in clusters.values()]
+    n_both = sum(both_c)
+    rows.append(
+        {
+            "row": "class",
+            "class": "clusters (any fruit)",
+            "fruit": len(clusters),
+            "recognition_pct": 100.0 * (sum(rec_l) + sum(rec_r)) / (2 * len(clusters))
+            if clusters
+            else float("nan"),
+            "matched_pct": 100.0
+            * sum(m for m, b in zip(match_c, both_c, strict=True) if b)
+            / n_both
+            if n_both
+            else float("nan"),
+            "mean_error_mm": float("nan"),
+            "max_error_mm": float("nan"),
+            "paper_recognition_pct": None,
+            "paper_matched_pct": None,
+        }
+    )
     for d in distances:
         fs = [f for f in fruit if f["distance_mm"] == d]
         both = [f for f in fs if f["recognised_left"] and f["recognised_right"]]
@@ -251,7 +288,7 @@ def plot(outcome: Outcome, path: Path) -> None:
     axes[0].set_xlabel("distance [mm]")
     axes[0].set_ylabel("localisation error [mm]")
     axes[0].legend(fontsize=7)
-    cls = [r for r in rows if r["row"] == "class"]
+    cls = [r for r in rows if r["row"] == "class" and r["paper_recognition_pct"] is not None]
     x = np.arange(len(cls))
     axes[1].bar(x - 0.3, [r["recognition_pct"] for r in cls], 0.2, label="recognised (sim)")
     axes[1].bar(x - 0.1, [r["paper_recognition_pct"] for r in cls], 0.2, label="recognised (paper)")
