@@ -349,6 +349,7 @@ def _score(
     scenario: Scenario,
     first: Localization,
     first_targets: list[HarvestTarget],
+    last_targets: list[HarvestTarget],
     attempts: list[_Attempt],
     timed_out: bool,
     error: str | None,
@@ -359,6 +360,7 @@ def _score(
     # Association against the initial scene (where the units were when first seen).
     est_points = [np.array(a.target.position) for a in attempts]
     first_points = [np.array(t.position) for t in first_targets]
+    last_seen = _associate(initial, [np.array(t.position) for t in last_targets], crop)
     intended = [_nearest_unit(initial, p, crop) for p in est_points]
     # Each unit's last attempt (a retry supersedes the first try).
     by_attempt = {i: k for k, i in enumerate(intended) if i is not None}
@@ -389,6 +391,8 @@ def _score(
                 )
             elif a is not None or (matched and (timed_out or error)):
                 failure = "error" if error else "timeout"
+            elif matched and i not in last_seen:
+                failure = "unmatched"  # matched at first, lost by later looks (e.g. a camera shift)
             elif matched:
                 # Seen in 3D but never tried: its target fell onto another unit's (within
                 # SAME_UNIT_M of one already tried), unless time ran out first.
@@ -482,6 +486,7 @@ def _run(
     if out is not None:
         _write_overlays(out, images, w.rig, first)
     pending = list(first_targets)
+    last_targets = list(first_targets)
     attempts: list[_Attempt] = []
     tried: list[np.ndarray] = []
     drop = _drop_position(w)
@@ -532,6 +537,7 @@ def _run(
             # The scene changed: look again; keep what is new or tried fewer than MAX_ATTEMPTS.
             loc, _ = _perceive(w, crop, scenario)
             fresh = harvest_targets(loc.targets, crop, scenario.plant, harvester)
+            last_targets = fresh
             pending = [t for t in fresh if _tries(tried, t) < MAX_ATTEMPTS]
         cuts = _hold(w, FINAL_SETTLE_S)
         if attempts:
@@ -543,7 +549,7 @@ def _run(
     if error is not None and attempts and attempts[-1].end_s is None:
         attempts[-1].failure = "error"
     blooms, false_targets, knocked = _score(
-        w, scenario, first, first_targets, attempts, timed_out, error
+        w, scenario, first, first_targets, last_targets, attempts, timed_out, error
     )
     wall = dict(w.wall)
     wall["other"] = max(0.0, time.perf_counter() - wall0 - sum(wall.values()))

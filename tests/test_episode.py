@@ -127,3 +127,28 @@ def test_cli_run_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert main(["run", str(bad), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "episode.time_limit_s" in err and "Traceback" not in err
+
+
+def test_scripted_events_change_the_world_not_the_calibration() -> None:
+    scenario = scenario_from_dict(
+        {
+            **SMALL,
+            "events": [
+                {"kind": "light", "time_s": 0.01, "intensity": 0.2},
+                {"kind": "camera_shift", "time_s": 0.02, "camera": 1,
+                 "translation_mm": [3.0, 0.0, 0.0], "rotation_deg": [0.0, 0.0, 1.0]},
+            ],
+        }
+    )  # fmt: skip
+    w = E._setup(scenario, 0, video=False)
+    try:
+        cam = w.model.camera(w.scene.rig_cameras[1]).id
+        pos0, light0 = w.model.cam_pos[cam].copy(), w.model.light_diffuse[w.key_light].copy()
+        rig0 = w.rig.to_dict()
+        for _ in range(round(0.05 / w.model.opt.timestep)):
+            E._step(w, None, [])
+        assert np.linalg.norm(w.model.cam_pos[cam] - pos0) == pytest.approx(0.003, abs=1e-9)
+        assert w.model.light_diffuse[w.key_light].max() < light0.max()
+        assert w.rig.to_dict() == rig0  # the harvester still believes the old calibration
+    finally:
+        w.renderer.close()
