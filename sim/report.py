@@ -33,8 +33,7 @@ from sim.campaign import (
     latest_records,
     load_records,
 )
-
-Z_95 = 1.959963984540054  # two-sided 95 % normal quantile
+from sim.stats import wilson_interval
 
 CSV_COLUMNS = (
     "scenario",
@@ -59,17 +58,6 @@ CSV_COLUMNS = (
     "cycle_time_s_median",
     "failures",
 )
-
-
-def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (closed form); (nan, nan) for no trials."""
-    if trials <= 0:
-        return (math.nan, math.nan)
-    p = successes / trials
-    denom = 1.0 + z * z / trials
-    centre = (p + z * z / (2 * trials)) / denom
-    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 @dataclass(frozen=True)
