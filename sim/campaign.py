@@ -834,7 +834,7 @@ def run_campaign(
         command: The command line to record (default: sys.argv).
         threads_per_worker: Thread cap of numpy/BLAS, OpenCV and llvmpipe in each worker
             (default 1: parallelism comes from running one episode per core; a second thread
-            makes one episode only ~5 % faster, see docs/campaign.md).
+            makes one episode only 2-5 % faster, see docs/campaign.md).
         timeout_s: Wall-clock limit of one episode on the pool [s]; an episode over it is
             killed and recorded as an error (None: no limit; not applied on Ray).
         on_outcome: Called with each outcome after its line is on disk (e.g. for timing).
