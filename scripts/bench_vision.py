@@ -8,7 +8,7 @@ false targets, and the median localize time.
 
 Usage:
     python scripts/bench_vision.py scenes DIR [DIR ...] [--methods epipolar,ncc,multi]
-    python scripts/bench_vision.py realdata [--root ../shared/realdata/tomato_plant_factory]
+    python scripts/bench_vision.py realdata [--root tests/fixtures/tomato_plant_factory]
     python scripts/bench_vision.py timing DIR [--repeat 30]
 """
 
@@ -243,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument(
         "--root",
         type=Path,
-        default=Path(__file__).resolve().parents[2] / "shared/realdata/tomato_plant_factory",
+        default=Path(__file__).resolve().parents[1] / "tests/fixtures/tomato_plant_factory",
     )
     t = sub.add_parser("timing")
     t.add_argument("dir", type=Path)

@@ -19,9 +19,9 @@ from vision.segment import (
 )
 from vision.synthetic import line_rig, make_scene, render
 
-REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "tomato_plant_factory"
-if not REALDATA.is_dir():  # the repository may sit elsewhere: the shared folder is /work/shared
-    REALDATA = Path("/work/shared/realdata/tomato_plant_factory")
+# 24 real photos with boxes (CC BY 4.0, credit in its README.txt), kept with the tests so that
+# they run on any machine.
+REALDATA = Path(__file__).resolve().parent / "fixtures" / "tomato_plant_factory"
 
 
 def _inside(c: np.ndarray, b: list[float]) -> bool:
@@ -31,8 +31,6 @@ def _inside(c: np.ndarray, b: list[float]) -> bool:
 @pytest.fixture(scope="module")
 def real_scores() -> tuple[float, float]:
     """Red-box recall and region precision of segment_litchi over the 24 annotated photos."""
-    if not REALDATA.is_dir():
-        pytest.skip(f"no real photos at {REALDATA}")
     ann = json.loads((REALDATA / "annotations.json").read_text())["images"]
     boxes = hit = regions = inside = 0
     for rec in ann:
