@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from sim.scene import ARM_PREFIX, Scene
+from sim.scene import ARM_PREFIX, LEAF_BIT, Scene
 
 PADS = (f"{ARM_PREFIX}pad_left", f"{ARM_PREFIX}pad_right")
 JAW_JOINTS = (f"{ARM_PREFIX}jaw_left", f"{ARM_PREFIX}jaw_right")
@@ -55,14 +55,14 @@ class Cutter:
     """Geom ids and rules of cutting for one compiled scene."""
 
     def __init__(self, model: mujoco.MjModel, scene: Scene) -> None:
-        self.pads = np.array([model.geom(n).id for n in PADS])
+        self.pads = frozenset(model.geom(n).id for n in PADS)
         self.cut_point = model.site(f"{ARM_PREFIX}cut_point").id
         self.jaw_qpos = np.array([model.jnt_qposadr[model.joint(j).id] for j in JAW_JOINTS])
         arm_bodies = [b for b in range(model.nbody) if model.body(b).name.startswith(ARM_PREFIX)]
         self.arm_geom = np.isin(model.geom_bodyid, arm_bodies)
         plant = model.body("plant").id
         self.plant_geom = model.geom_bodyid == plant
-        self.leaf_geom = self.plant_geom & (model.geom_contype == 8)
+        self.leaf_geom = self.plant_geom & (model.geom_contype == LEAF_BIT)
         self.bloom_of_geom = np.full(model.ngeom, -1)
         self.stub_of_geom = np.full(model.ngeom, -1)
         self.stem_radius = np.zeros(len(scene.bloom_bodies))
@@ -92,29 +92,35 @@ class Cutter:
         other = np.where(a1, g[:, 1], g[:, 0])[keep]
         return arm, other, pos[keep]
 
-    def _between_jaws(self, data: mujoco.MjData, stub: int) -> bool:
-        """Whether the stub's axis crosses the pads' rectangle (not just touches their tips)."""
+    def _stub_in_clipper(self, data: mujoco.MjData, stub: int) -> tuple[np.ndarray, np.ndarray]:
+        """The stub's point nearest the cut point and its axis, in the clipper's frame.
+
+        x runs along the approach, y across the jaws, z up.
+        """
         R = data.site_xmat[self.cut_point].reshape(3, 3)
         c = data.site_xpos[self.cut_point]
         axis = data.geom_xmat[stub].reshape(3, 3)[:, 2]
         h = float(self.stub_half_length[stub])
         p0 = data.geom_xpos[stub]
         t = float(np.clip(np.dot(c - p0, axis), -h, h))
-        local = R.T @ (p0 + t * axis - c)  # x along the approach, y across the jaws, z up
+        return R.T @ (p0 + t * axis - c), R.T @ axis
+
+    @staticmethod
+    def _between_jaws(local: np.ndarray) -> bool:
+        """Whether the stub crosses the pads' rectangle (not just touches their tips)."""
         # Behind the pads the jaws' throat narrows to the palm: a stem pushed in there is still
         # held across the pads' rear ends; in front of them it only touches their tips.
         inside = -PAD_HALF_LENGTH_M - THROAT_M <= local[0] <= PAD_HALF_LENGTH_M
         return bool(inside and abs(local[2]) <= PAD_HALF_HEIGHT_M + 0.01)
 
-    def _closed_gap(self, data: mujoco.MjData, stub: int, radius: float) -> float:
-        """The pad gap [m] at which the jaws count as closed on a stub.
+    @staticmethod
+    def _closed_gap(a: np.ndarray, radius: float) -> float:
+        """The pad gap [m] at which the jaws count as closed on a stub of axis `a` (clipper frame).
 
         A stem tilted across the jaws (in the plane of the closing direction) touches the pads'
         upper and lower edges, which hold apart by more than its diameter:
         2 r / cos(t) + pad height x tan(t), t its tilt from the pads' plane.
         """
-        R = data.site_xmat[self.cut_point].reshape(3, 3)
-        a = R.T @ data.geom_xmat[stub].reshape(3, 3)[:, 2]  # stub axis, clipper frame
         cos_t = float(np.sqrt(a[0] ** 2 + a[2] ** 2))
         tan_t = abs(float(a[1])) / max(cos_t, 1e-6)
         held = 2.0 * radius / max(cos_t, 1e-6) + 2.0 * PAD_HALF_HEIGHT_M * tan_t
@@ -148,8 +154,11 @@ class Cutter:
             along = np.abs(np.einsum("ij,ij->i", pos[on] - data.geom_xpos[g], axis))
             inside = along <= self.stub_half_length[g] - END_MARGIN_M
             pads = set(arm[on][(near <= CUT_TOLERANCE_M) & inside].tolist())
-            closed = gap <= self._closed_gap(data, g[0], self.stem_radius[i])
-            if closed and pads >= set(self.pads.tolist()) and self._between_jaws(data, g[0]):
+            if not pads >= self.pads:
+                continue
+            local, axis_c = self._stub_in_clipper(data, int(g[0]))
+            closed = gap <= self._closed_gap(axis_c, self.stem_radius[i])
+            if closed and self._between_jaws(local):
                 data.eq_active[self.weld[i]] = False
                 cut.append(int(i))
         return cut

@@ -28,6 +28,7 @@ from robot import (
     Arm,
     HarvestConfig,
     HarvestPlan,
+    JointTrajectory,
     PlanningError,
     RobotError,
     order_targets,
@@ -44,10 +45,11 @@ from sim.scenario import CameraShiftEvent, LightEvent, Scenario
 from sim.scene import ARM_PREFIX, BIN_PREFIX, OVERVIEW_CAMERA, Scene, build_scene
 from sim.seeding import streams
 from sim.snapshot import settle
-from sim.targets import HarvestTarget, harvest_targets
+from sim.targets import HarvestTarget, deeper, harvest_targets
 from sim.truth import BloomTruth, scene_truth
 from vision.camera import Rig
 from vision.pipeline import Localization, run_pipeline
+from vision.segment import Segmentation
 
 ARM_ACTUATORS = tuple(
     f"{ARM_PREFIX}{n}" for n in ("base_yaw", "shoulder_pitch", "elbow_pitch", "wrist_pitch")
@@ -95,7 +97,6 @@ class _World:
     noise_rng: np.random.Generator
     T_world_arm: tuple[np.ndarray, np.ndarray]  # rotation, translation of the arm base
     arm_qpos: np.ndarray
-    arm_dof: np.ndarray
     act: np.ndarray
     clipper_act: int
     events: list[CameraShiftEvent | LightEvent]
@@ -185,39 +186,39 @@ def _perceive(w: _World, crop: str, scenario: Scenario) -> tuple[Localization, l
     return loc, images
 
 
+def _follow(
+    w: _World, tr: JointTrajectory, clipper: np.ndarray | None, time_limit_s: float, cuts: list[int]
+) -> bool:
+    """Track a 4-joint reference (and clipper commands) at the physics rate; False at the limit."""
+    t0 = time.perf_counter()
+    ctrl = servo_ctrl(w.arm, tr.q[:, :4], tr.qd[:, :4], tr.qdd[:, :4])
+    w.wall["planning"] += time.perf_counter() - t0
+    for k in range(1, len(tr.t)):  # sample 0 repeats the previous segment's last sample
+        if w.data.time >= time_limit_s:
+            return False
+        w.data.ctrl[w.act] = ctrl[k]
+        if clipper is not None:
+            w.data.ctrl[w.clipper_act] = clipper[k]
+        _step(w, None, cuts)
+    _check_state(w)
+    return True
+
+
 def _execute(w: _World, plan: HarvestPlan, time_limit_s: float) -> tuple[list[int], bool]:
     """Run a plan's segments in MuJoCo; return the stems cut and whether it ran to the end."""
     cuts: list[int] = []
-    t0 = time.perf_counter()
-    trajs = [s.trajectory for s in plan.segments]
-    ctrls = [servo_ctrl(w.arm, tr.q[:, :4], tr.qd[:, :4], tr.qdd[:, :4]) for tr in trajs]
-    w.wall["planning"] += time.perf_counter() - t0
-    for tr, ctrl in zip(trajs, ctrls, strict=True):
-        for k in range(1, len(tr.t)):  # sample 0 repeats the previous segment's last sample
-            if w.data.time >= time_limit_s:
-                return cuts, False
-            w.data.ctrl[w.act] = ctrl[k]
-            w.data.ctrl[w.clipper_act] = tr.q[k, 4]
-            _step(w, None, cuts)
-        _check_state(w)
+    for seg in plan.segments:
+        if not _follow(w, seg.trajectory, seg.trajectory.q[:, 4], time_limit_s, cuts):
+            return cuts, False
     return cuts, True
 
 
 def _park(w: _World, time_limit_s: float) -> bool:
-    """Move to the park pose (jaws open) if not there; False when time ran out."""
+    """Move to the park pose (jaws as they are) if not there; False when time ran out."""
     q = w.q()
     if np.max(np.abs(q - w.park)) < 1e-3:
         return True
-    tr = plan_trajectory(q, w.park, w.arm.limits)
-    ctrl = servo_ctrl(w.arm, tr.q, tr.qd, tr.qdd)
-    cuts: list[int] = []
-    for k in range(1, len(tr.t)):
-        if w.data.time >= time_limit_s:
-            return False
-        w.data.ctrl[w.act] = ctrl[k]
-        _step(w, None, cuts)
-    _check_state(w)
-    return True
+    return _follow(w, plan_trajectory(q, w.park, w.arm.limits), None, time_limit_s, [])
 
 
 def _hold(w: _World, seconds: float) -> list[int]:
@@ -258,7 +259,6 @@ def _setup(scenario: Scenario, seed: int, video: bool) -> _World:
     arm = Arm.load()
     arm_joints = [f"{ARM_PREFIX}{n}" for n in arm.joint_names]
     arm_qpos = np.array([model.jnt_qposadr[model.joint(j).id] for j in arm_joints])
-    arm_dof = np.array([model.jnt_dofadr[model.joint(j).id] for j in arm_joints])
     act = np.array([model.actuator(a).id for a in ARM_ACTUATORS])
     clipper_act = model.actuator(CLIPPER_ACTUATOR).id
     mujoco.mj_forward(model, data)
@@ -288,7 +288,6 @@ def _setup(scenario: Scenario, seed: int, video: bool) -> _World:
         noise_rng=streams(seed)["noise"],
         T_world_arm=T,
         arm_qpos=arm_qpos,
-        arm_dof=arm_dof,
         act=act,
         clipper_act=clipper_act,
         events=sorted(scenario.events, key=lambda e: e.time_s),
@@ -325,18 +324,23 @@ def _nearest_unit(truth: list[BloomTruth], p: np.ndarray, crop: str) -> int | No
 
 def _detected(truth: list[BloomTruth], loc: Localization, rig: Rig) -> list[bool]:
     """Whether some camera's segmentation has a region on each unit (scoring only)."""
+
+    def covered(uv: np.ndarray, seg: Segmentation) -> bool:
+        return any(
+            r.bbox[0] - 2 <= uv[0] <= r.bbox[2] + 2 and r.bbox[1] - 2 <= uv[1] <= r.bbox[3] + 2
+            for r in seg.regions
+        )
+
     out = []
     for t in truth:
-        pts = [np.array(p) for p in t.fruit_positions] or [np.array(t.position)]
-        hit = False
-        for cam, seg in zip(rig.cameras, loc.segmentations, strict=True):
-            for p in pts:
-                uv = cam.project(p[None])[0]
-                for r in seg.regions:
-                    x0, y0, x1, y1 = r.bbox
-                    if x0 - 2 <= uv[0] <= x1 + 2 and y0 - 2 <= uv[1] <= y1 + 2:
-                        hit = True
-        out.append(hit)
+        pts = np.array(t.fruit_positions or (t.position,))
+        out.append(
+            any(
+                covered(uv, seg)
+                for cam, seg in zip(rig.cameras, loc.segmentations, strict=True)
+                for uv in cam.project(pts)
+            )
+        )
     return out
 
 
@@ -409,9 +413,7 @@ def _score(
             BloomResult(
                 id=t0.id,
                 true_position=t0.position,
-                estimated_position=tuple(round(float(x), 6) for x in est)
-                if est is not None
-                else None,  # type: ignore[arg-type]
+                estimated_position=_rounded(est),
                 error_mm=round(err, 3) if err is not None else None,
                 detected=detected[i] or matched,
                 matched=matched,
@@ -503,7 +505,7 @@ def _run(
             target = pending.pop(order[0])
             seen_before = _tries(tried, target)
             if seen_before:
-                target = _deeper_target(target, harvester, RETRY_DEEPER_M)
+                target = deeper(target, harvester, RETRY_DEEPER_M)
             tried.append(np.array(target.position))
             attempt = _Attempt(target=target, start_s=float(w.data.time))
             attempts.append(attempt)
@@ -553,10 +555,7 @@ def _run(
     )
     wall = dict(w.wall)
     wall["other"] = max(0.0, time.perf_counter() - wall0 - sum(wall.values()))
-    summary = summarise(
-        blooms, false_targets, knocked, float(w.data.time), w.log.counts(),
-        {f"{k}": v for k, v in wall.items()},
-    )  # fmt: skip
+    summary = summarise(blooms, false_targets, knocked, float(w.data.time), w.log.counts(), wall)
     if out is not None and w.video is not None:
         write_video(out / "episode.mp4", w.video)
     return EpisodeResult(
@@ -568,13 +567,6 @@ def _tries(tried: list[np.ndarray], t: HarvestTarget) -> int:
     """How often a unit at this target's place was tried already."""
     p = np.array(t.position)
     return sum(1 for q in tried if np.linalg.norm(p - q) <= SAME_UNIT_M)
-
-
-def _deeper_target(t: HarvestTarget, harvester: tuple[float, ...], by: float) -> HarvestTarget:
-    cut = np.array(t.cut)
-    away = (cut - np.array(harvester)) * np.array([1.0, 1.0, 0.0])
-    cut = cut + by * away / max(float(np.linalg.norm(away)), 1e-9)
-    return replace(t, cut=(float(cut[0]), float(cut[1]), float(cut[2])))
 
 
 def target_label(a: _Attempt) -> str:

@@ -48,6 +48,9 @@ PLANT_BUILDERS: dict[str, Callable[[PlantConfig, np.random.Generator], PlantSpec
 
 # Densities [kg/m^3]: a Damask rose bloom weighs a few grams, a litchi fruit ~20 g.
 _DENSITY = {"flower": 300.0, "sepal": 700.0, "peduncle": 1000.0, "fruit": 1050.0, "pedicel": 900.0}
+# Collision bits (contype): world and bin, arm, blooms, leaves, stems. The arm's conaffinity
+# (assets/arm/arm.xml: 29) takes world, blooms, leaves and stems.
+WORLD_BIT, ARM_BIT, BLOOM_BIT, LEAF_BIT, STEM_BIT = 1, 2, 4, 8, 16
 # Plant stems thinner than this are flexible shoots, thicker ones rigid canes and branches [m].
 SHOOT_RADIUS_M = 0.004
 _WELD_SOLREF = (0.005, 1.0)  # stiff stem: a 100 g cluster sags < 1 mm
@@ -91,25 +94,29 @@ class Scene:
 def _add_defaults(root: mjcf.RootElement) -> None:
     stem = root.default.add("default", dclass="stem")
     stem.geom.set_attributes(
-        contype=16, conaffinity=0, condim=3, group=0, friction=[0.8, 0.02, 0.001]
+        contype=STEM_BIT, conaffinity=0, condim=3, group=0, friction=[0.8, 0.02, 0.001]
     )
     leaf = root.default.add("default", dclass="leaf")
     # Soft leaves: they hide blooms from the cameras but barely push back on the arm. priority
     # makes their soft solver parameters win over the arm's in a contact.
     leaf.geom.set_attributes(
-        contype=8, conaffinity=0, condim=1, group=1, priority=2,
+        contype=LEAF_BIT, conaffinity=0, condim=1, group=1, priority=2,
         solref=[0.2, 1.0], solimp=[0.0001, 0.001, 0.01, 0.5, 2.0], margin=0.0,
     )  # fmt: skip
     # Thin shoots (bloom stems, laterals, cane tips) bend out of the clipper's way: a compliant
     # contact that resists and is counted as damage, but does not stop the arm dead as a cane does.
     shoot = root.default.add("default", dclass="shoot")
     shoot.geom.set_attributes(
-        contype=16, conaffinity=0, condim=3, group=0, priority=1, friction=[0.5, 0.01, 0.001],
+        contype=STEM_BIT, conaffinity=0, condim=3, group=0, priority=1, friction=[0.5, 0.01, 0.001],
         solref=[0.06, 1.0], solimp=[0.05, 0.6, 0.02, 0.5, 2.0],
     )  # fmt: skip
     bloom = root.default.add("default", dclass="bloom")
     bloom.geom.set_attributes(
-        contype=4, conaffinity=3, condim=4, group=2, friction=[1.0, 0.02, 0.001]
+        contype=BLOOM_BIT,
+        conaffinity=WORLD_BIT | ARM_BIT,
+        condim=4,
+        group=2,
+        friction=[1.0, 0.02, 0.001],
     )
 
 
@@ -133,7 +140,7 @@ def _add_world(root: mjcf.RootElement, scenario: Scenario) -> None:
     root.asset.add("material", name="mast", rgba=[0.2, 0.2, 0.22, 1.0])
     root.worldbody.add(
         "geom", name="floor", type="plane", size=[4, 4, 0.1], material="soil",
-        contype=1, conaffinity=6, condim=3, friction=[1.0, 0.02, 0.001],
+        contype=WORLD_BIT, conaffinity=ARM_BIT | BLOOM_BIT, condim=3, friction=[1.0, 0.02, 0.001],
     )  # fmt: skip
 
 
@@ -201,7 +208,7 @@ def _add_rig(root: mjcf.RootElement, cfg: CameraConfig) -> tuple[str, ...]:
     root.worldbody.add(
         "geom", name="mast", type="cylinder", size=[0.02, 0.5 * lowest],
         pos=[mast_x, float(np.mean([p[1] for _, p, _ in poses])), 0.5 * lowest],
-        material="mast", contype=1, conaffinity=2,
+        material="mast", contype=WORLD_BIT, conaffinity=ARM_BIT,
     )  # fmt: skip
     for name, pos, xyaxes in poses:
         root.worldbody.add(

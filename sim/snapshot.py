@@ -34,6 +34,10 @@ class Snapshot:
     images: dict[str, np.ndarray]
     truth: list[BloomTruth]
 
+    def rig_images_bgr(self) -> list[np.ndarray]:
+        """The rig cameras' images in rig order, BGR uint8 (what the vision pipeline takes)."""
+        return [cv2.cvtColor(self.images[n], cv2.COLOR_RGB2BGR) for n in self.scene.rig_cameras]
+
 
 def settle(model: mujoco.MjModel, data: mujoco.MjData, seconds: float) -> None:
     """Step the physics for `seconds` with the arm holding its initial pose (welded blooms sag)."""

@@ -10,7 +10,7 @@ crop (the scenario's nominal bloom size), never the plant's true geometry.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.cluster.hierarchy import fcluster, linkage
@@ -113,14 +113,14 @@ def litchi_targets(targets: Sequence[Target], plant: PlantConfig) -> list[Harves
     return out
 
 
-def _deeper(t: HarvestTarget, origin: np.ndarray, bias: float) -> HarvestTarget:
+def deeper(t: HarvestTarget, origin: Sequence[float], by: float) -> HarvestTarget:
+    """The target with its cut point moved `by` [m] horizontally away from `origin`."""
     cut = np.array(t.cut)
-    away = (cut - origin) * np.array([1.0, 1.0, 0.0])
+    away = (cut - np.asarray(origin, dtype=float)) * np.array([1.0, 1.0, 0.0])
     norm = float(np.linalg.norm(away))
     if norm < 1e-6:
         return t
-    return HarvestTarget(t.position, _vec(cut + bias * away / norm), t.members, t.cameras,
-                         t.reprojection_error_px)  # fmt: skip
+    return replace(t, cut=_vec(cut + by * away / norm))
 
 
 def harvest_targets(
@@ -135,5 +135,4 @@ def harvest_targets(
         harvester_xyz: Where the arm base stands (world frame) [m].
     """
     units = (rose_targets if crop == "rose" else litchi_targets)(targets, plant)
-    origin = np.asarray(harvester_xyz, dtype=float)
-    return [_deeper(t, origin, DEPTH_BIAS_M[crop]) for t in units]
+    return [deeper(t, harvester_xyz, DEPTH_BIAS_M[crop]) for t in units]

@@ -75,25 +75,31 @@ def pixel_counts(seg: np.ndarray, groups: list[np.ndarray], ngeom: int) -> np.nd
     return np.array([hist[g].sum() for g in groups], dtype=np.int64)
 
 
-def isolated_pixel_counts(
-    renderer: SceneRenderer, data: mujoco.MjData, camera: str, groups: list[np.ndarray]
+def isolated_segmentation(
+    renderer: SceneRenderer, data: mujoco.MjData, camera: str, ids: np.ndarray
 ) -> np.ndarray:
-    """Pixels each group would cover in `camera` if nothing else were in the scene."""
+    """The segmentation `camera` would see if the geoms `ids` were alone in the scene."""
     model = renderer.model
     saved = model.geom_group.copy()
     option = mujoco.MjvOption()
     option.geomgroup[:] = 0
     option.geomgroup[_ISOLATE_GROUP] = 1
-    counts = np.zeros(len(groups), dtype=np.int64)
     try:
-        for i, ids in enumerate(groups):
-            model.geom_group[:] = saved
-            model.geom_group[ids] = _ISOLATE_GROUP
-            seg = renderer.segmentation(data, camera, option)
-            counts[i] = int(np.isin(seg, ids).sum())
+        model.geom_group[ids] = _ISOLATE_GROUP
+        return renderer.segmentation(data, camera, option)
     finally:
         model.geom_group[:] = saved
-    return counts
+
+
+def isolated_pixel_counts(
+    renderer: SceneRenderer, data: mujoco.MjData, camera: str, groups: list[np.ndarray]
+) -> np.ndarray:
+    """Pixels each group would cover in `camera` if nothing else were in the scene."""
+    return np.array(
+        [int(np.isin(isolated_segmentation(renderer, data, camera, ids), ids).sum())
+         for ids in groups],
+        dtype=np.int64,
+    )  # fmt: skip
 
 
 def visibility(

@@ -13,7 +13,7 @@ from sim.render import SceneRenderer
 from sim.scenario import default_scenario, load_scenario, scenario_from_dict
 from sim.scene import ARM_PREFIX, build_scene
 from sim.snapshot import settle, take_snapshot, write_snapshot
-from sim.truth import _ISOLATE_GROUP, target_geoms
+from sim.truth import isolated_segmentation, target_geoms
 from vision.camera import Rig
 
 CROPS = ("rose", "litchi")
@@ -98,16 +98,7 @@ def _isolated_centroid(
     renderer: SceneRenderer, data: mujoco.MjData, camera: str, ids: np.ndarray
 ) -> np.ndarray | None:
     """Centroid [u, v] of the geoms `ids` rendered alone, None if cut by the image border."""
-    model = renderer.model
-    saved = model.geom_group.copy()
-    option = mujoco.MjvOption()
-    option.geomgroup[:] = 0
-    option.geomgroup[_ISOLATE_GROUP] = 1
-    try:
-        model.geom_group[ids] = _ISOLATE_GROUP
-        seg = renderer.segmentation(data, camera, option)
-    finally:
-        model.geom_group[:] = saved
+    seg = isolated_segmentation(renderer, data, camera, ids)
     v, u = np.nonzero(np.isin(seg, ids))
     if u.size < 20 or u.min() == 0 or v.min() == 0:
         return None

@@ -24,8 +24,8 @@ from sim.experiments.common import (
     format_table,
     new_figure,
     save_figure,
-    wilson_interval,
 )
+from sim.stats import wilson_interval
 
 BASELINES_MM = (50.0, 100.0, 200.0)
 BLOOMS_PER_BASELINE = 180  # rose paper, Table 8

@@ -228,13 +228,6 @@ def save_figure(fig: Any, path: Path) -> None:
 
 
 # ---- statistics -------------------------------------------------------------------------------
-def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score 95 % interval of a rate k / n (`sim.stats.wilson_interval`, reused)."""
-    from sim.stats import wilson_interval as wilson
-
-    return wilson(k, n, z)
-
-
 def two_way_anova(
     values: Sequence[float], a: Sequence[Any], b: Sequence[Any], names: tuple[str, str]
 ) -> dict[str, dict[str, float]]:

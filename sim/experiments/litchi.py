@@ -65,7 +65,6 @@ class Trial:
 
 def run_trial(t: Trial) -> list[Row]:
     """Render one scene, localise, and score every fruit in view (one row per fruit)."""
-    import cv2
     import mujoco
 
     from sim.render import SceneRenderer
@@ -95,11 +94,7 @@ def run_trial(t: Trial) -> list[Row]:
     mujoco.mj_forward(model, data)
     centres = np.array([data.geom_xpos[g] for g in geoms]).reshape(-1, 3)
     radii = np.array([float(model.geom_size[g][0]) for g in geoms])
-    images = [
-        np.asarray(cv2.cvtColor(snap.images[n], cv2.COLOR_RGB2BGR), dtype=np.uint8)
-        for n in snap.scene.rig_cameras
-    ]
-    loc = run_pipeline(images, rig, "litchi")
+    loc = run_pipeline(snap.rig_images_bgr(), rig, "litchi")
     est = np.array([tg.position for tg in loc.targets]).reshape(-1, 3)
     rows: list[Row] = []
     for k, (c, rad) in enumerate(zip(centres, radii, strict=True)):

@@ -129,7 +129,6 @@ def _shrub_scenario(t: Trial) -> dict[str, Any]:
 
 def run_trial(t: Trial) -> Row:
     """Render and localise one scene; errors [mm] (depth trial) or matched counts (shrub)."""
-    import cv2
 
     from sim.scenario import scenario_from_dict
     from sim.snapshot import take_snapshot
@@ -138,11 +137,7 @@ def run_trial(t: Trial) -> Row:
     data = _depth_scenario(t) if t.kind == "depth" else _shrub_scenario(t)
     scenario = scenario_from_dict(data)
     snap = take_snapshot(scenario, t.rep, overview=False)
-    images = [
-        np.asarray(cv2.cvtColor(snap.images[n], cv2.COLOR_RGB2BGR), dtype=np.uint8)
-        for n in snap.scene.rig_cameras
-    ]
-    loc = run_pipeline(images, snap.rig, "rose")
+    loc = run_pipeline(snap.rig_images_bgr(), snap.rig, "rose")
     est = np.array([tg.position for tg in loc.targets]).reshape(-1, 3)
     row: Row = {
         "kind": t.kind,
