@@ -51,7 +51,7 @@ def main() -> int:
         for k in range(1, len(tr.t)):
             w.data.ctrl[w.act] = ctrl[k]
             w.data.ctrl[w.clipper_act] = tr.q[k, 4]
-            E._step(w, None, cuts)
+            E._step(w, cuts)
         if seg.label in SHOWN:
             cam.lookat[:] = w.data.site_xpos[w.model.site("arm/cut_point").id]
             cam.distance, cam.azimuth, cam.elevation = 0.25, 200.0, -15.0

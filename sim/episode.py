@@ -108,6 +108,8 @@ class _World:
     steps: int = 0
     truth0: list[BloomTruth] = field(default_factory=list)  # for scoring only
     park: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    # The unit the current attempt is meant for, to tell damage from work (scoring only).
+    target: int | None = None
     wall: dict[str, float] = field(
         default_factory=lambda: {"physics": 0.0, "rendering": 0.0, "vision": 0.0, "planning": 0.0}
     )
@@ -158,12 +160,12 @@ def _check_state(w: _World) -> None:
 CONTACT_EVERY = 5
 
 
-def _step(w: _World, target: int | None, cuts: list[int]) -> None:
+def _step(w: _World, cuts: list[int]) -> None:
     t0 = time.perf_counter()
     mujoco.mj_step(w.model, w.data)
     w.steps += 1
     if w.steps % CONTACT_EVERY == 0:
-        cuts.extend(w.cutter.step(w.data, target, w.log))
+        cuts.extend(w.cutter.step(w.data, w.target, w.log))
     w.wall["physics"] += time.perf_counter() - t0
     _apply_events(w)
     _grab_frame(w)
@@ -199,7 +201,7 @@ def _follow(
         w.data.ctrl[w.act] = ctrl[k]
         if clipper is not None:
             w.data.ctrl[w.clipper_act] = clipper[k]
-        _step(w, None, cuts)
+        _step(w, cuts)
     _check_state(w)
     return True
 
@@ -224,7 +226,7 @@ def _park(w: _World, time_limit_s: float) -> bool:
 def _hold(w: _World, seconds: float) -> list[int]:
     cuts: list[int] = []
     for _ in range(round(seconds / w.model.opt.timestep)):
-        _step(w, None, cuts)
+        _step(w, cuts)
     return cuts
 
 
@@ -508,6 +510,7 @@ def _run(
                 target = deeper(target, harvester, RETRY_DEEPER_M)
             tried.append(np.array(target.position))
             attempt = _Attempt(target=target, start_s=float(w.data.time))
+            w.target = _nearest_unit(w.truth0, np.array(target.position), crop)
             attempts.append(attempt)
             try:
                 plan = plan_harvest(

@@ -44,7 +44,7 @@ def test_closing_on_air_cuts_nothing() -> None:
     try:
         for _ in range(300):  # close the open clipper where it is parked, over the bin
             w.data.ctrl[w.clipper_act] = w.arm.clipper.closed
-            E._step(w, None, [])
+            E._step(w, [])
         assert all(w.data.eq_active[w.cutter.weld])
         assert w.data.qpos[w.cutter.jaw_qpos].sum() < 0.002  # the jaws did close
     finally:
@@ -146,7 +146,7 @@ def test_scripted_events_change_the_world_not_the_calibration() -> None:
         pos0, light0 = w.model.cam_pos[cam].copy(), w.model.light_diffuse[w.key_light].copy()
         rig0 = w.rig.to_dict()
         for _ in range(round(0.05 / w.model.opt.timestep)):
-            E._step(w, None, [])
+            E._step(w, [])
         assert np.linalg.norm(w.model.cam_pos[cam] - pos0) == pytest.approx(0.003, abs=1e-9)
         assert w.model.light_diffuse[w.key_light].max() < light0.max()
         assert w.rig.to_dict() == rig0  # the harvester still believes the old calibration
