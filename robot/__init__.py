@@ -7,6 +7,7 @@ imports MuJoCo, sim or vision.
 from robot.arm import Arm, Clipper, JointLimits, ServoGains, approach_pitch, servo_ctrl
 from robot.errors import RobotError
 from robot.harvest import (
+    REGRIP_SEGMENTS,
     SEGMENTS,
     CartesianLimits,
     HarvestConfig,
@@ -17,7 +18,9 @@ from robot.harvest import (
     cartesian_line,
     order_targets,
     path_length,
+    plan_carry,
     plan_harvest,
+    plan_regrip,
 )
 from robot.ik import IKResult, solve_ik
 from robot.trajectory import (
@@ -34,6 +37,7 @@ from robot.trajectory import (
 
 __all__ = [
     "CONTROL_DT",
+    "REGRIP_SEGMENTS",
     "SEGMENTS",
     "Arm",
     "CartesianLimits",
@@ -54,7 +58,9 @@ __all__ = [
     "hold",
     "order_targets",
     "path_length",
+    "plan_carry",
     "plan_harvest",
+    "plan_regrip",
     "plan_trajectory",
     "plan_waypoints",
     "ruckig_trajectory",

@@ -12,6 +12,10 @@ clipper command, the half-gap between the jaws [m]) sampled on the control grid:
 5. ``to_bin``: time-optimal joint move to the drop pose over the bin.
 6. ``open``: the clipper opens and the arm waits for the bloom to fall.
 
+When the clipper's encoder says a close went wrong (jaws shut on nothing, or stopped wide on
+more than one stem), :func:`plan_regrip` opens and closes again, deeper or with the jaws
+narrower; :func:`plan_carry` then plans the last three segments from where the regrip ended.
+
 Positions are in the frame of the arm MJCF. Nothing here touches MuJoCo: the episode plays the
 samples through :func:`robot.arm.servo_ctrl` (arm) and the clipper actuator (column 4).
 """
@@ -38,6 +42,9 @@ from robot.trajectory import (
 
 #: Segment labels, in the order a harvest plays them.
 SEGMENTS = ("to_precut", "approach", "close", "retract", "to_bin", "open")
+#: Segment labels of a regrip (:func:`plan_regrip`), in order; back_off and narrow are optional.
+REGRIP_SEGMENTS = ("reopen", "back_off", "narrow", "advance", "close")
+LABELS = SEGMENTS + REGRIP_SEGMENTS[:4]
 
 
 class PlanningError(RobotError):
@@ -139,7 +146,7 @@ class Segment:
     """One labelled part of a harvest motion.
 
     Attributes:
-        label: One of :data:`SEGMENTS`.
+        label: One of :data:`SEGMENTS` or :data:`REGRIP_SEGMENTS`.
         trajectory: 5 columns: the arm joints [rad] and the clipper half-gap command [m].
             Sample 0 repeats the last sample of the previous segment.
     """
@@ -148,8 +155,8 @@ class Segment:
     trajectory: JointTrajectory
 
     def __post_init__(self) -> None:
-        if self.label not in SEGMENTS:
-            raise RobotError(f"unknown segment label {self.label!r}; valid: {SEGMENTS}")
+        if self.label not in LABELS:
+            raise RobotError(f"unknown segment label {self.label!r}; valid: {LABELS}")
         if self.trajectory.dof != 5:
             raise RobotError(
                 f"a segment has 5 columns (4 joints + clipper), got {self.trajectory.dof}"
@@ -472,27 +479,20 @@ def _plan_with_pitch(
     _require(solve_ik(arm, cut, pitch, q_pre), "cut", cut)  # names the reason if unreachable
     approach = cartesian_line(arm, q_pre, cut, pitch, cfg.line, dt)
     q_cut = approach.q[-1]  # the IK branch continuous with the line
-    retreat_goal = cut - cfg.retract_offset_m * d
-    retract = cartesian_line(arm, q_cut, retreat_goal, pitch, cfg.line, dt)
-    q_drop = _require(solve_ik(arm, drop, cfg.drop_pitch, retract.q[-1]), "drop", drop)
     limits5 = arm.limits.stacked(arm.clipper.limits)
     if cfg.transit_radius_m is None:
         to_pre = plan_trajectory(np.append(q0, c0), np.append(q_pre, c_open), limits5, dt=dt)
-        to_bin = plan_trajectory(retract.q[-1], q_drop, _carry_limits(arm, cfg), dt=dt)
     else:
         q_in = _transit_pose(arm, precut, q_pre, cfg.transit_radius_m)
-        q_out = _transit_pose(arm, retreat_goal, retract.q[-1], cfg.transit_radius_m)
         to_pre = plan_waypoints(
             np.append(q0, c0), [np.append(q_in, c_open), np.append(q_pre, c_open)], limits5, dt=dt
         )
-        to_bin = plan_waypoints(retract.q[-1], [q_out, q_drop], _carry_limits(arm, cfg), dt=dt)
+    carry = plan_carry(arm, q_cut, pitch, drop, cfg)
     segments = (
         Segment("to_precut", to_pre),
         Segment("approach", _with_clipper(approach, c_open)),
         Segment("close", _clipper_move(arm, q_cut, c_open, c_closed, cfg.cut_dwell_s, dt)),
-        Segment("retract", _with_clipper(retract, c_closed)),
-        Segment("to_bin", _with_clipper(to_bin, c_closed)),
-        Segment("open", _clipper_move(arm, q_drop, c_closed, c_open, cfg.drop_dwell_s, dt)),
+        *carry,
     )
     return HarvestPlan(
         segments=segments,
@@ -500,8 +500,116 @@ def _plan_with_pitch(
         pitch=pitch,
         q_precut=q_pre,
         q_cut=q_cut,
-        q_drop=q_drop,
+        q_drop=carry[-1].trajectory.q[-1, :4].copy(),
     )
+
+
+def plan_carry(
+    arm: Arm, q_cut: object, pitch: float, drop_position: object, config: HarvestConfig
+) -> tuple[Segment, Segment, Segment]:
+    """Retreat along the approach with the jaws closed, carry to the bin and open there.
+
+    Args:
+        arm: The arm.
+        q_cut: The pose the jaws closed in [rad], on a line of the given pitch (a planned pose:
+            the end of ``approach`` or of a probe's ``advance``).
+        pitch: The approach pitch [rad].
+        drop_position: Where the cut point opens over the bin [m], arm frame.
+        config: Offsets, speeds and dwells.
+
+    Returns:
+        The ``retract``, ``to_bin`` and ``open`` segments.
+
+    Raises:
+        PlanningError: The retreat or the drop pose is out of reach.
+    """
+    cfg = config
+    c_open, c_closed, dt = arm.clipper.open, arm.clipper.closed, cfg.dt
+    q = arm.check_q(q_cut)
+    drop = np.asarray(drop_position, dtype=float)
+    cut, _ = arm.fk(q)
+    d = approach_direction(arm, cut, pitch, yaw=float(q[0]))
+    retreat_goal = cut - cfg.retract_offset_m * d
+    retract = cartesian_line(arm, q, retreat_goal, pitch, cfg.line, dt)
+    q_drop = _require(solve_ik(arm, drop, cfg.drop_pitch, retract.q[-1]), "drop", drop)
+    if cfg.transit_radius_m is None:
+        to_bin = plan_trajectory(retract.q[-1], q_drop, _carry_limits(arm, cfg), dt=dt)
+    else:
+        q_out = _transit_pose(arm, retreat_goal, retract.q[-1], cfg.transit_radius_m)
+        to_bin = plan_waypoints(retract.q[-1], [q_out, q_drop], _carry_limits(arm, cfg), dt=dt)
+    return (
+        Segment("retract", _with_clipper(retract, c_closed)),
+        Segment("to_bin", _with_clipper(to_bin, c_closed)),
+        Segment("open", _clipper_move(arm, q_drop, c_closed, c_open, cfg.drop_dwell_s, dt)),
+    )
+
+
+def plan_regrip(
+    arm: Arm,
+    q_closed: object,
+    pitch: float,
+    config: HarvestConfig,
+    *,
+    advance_m: float = 0.0,
+    back_m: float = 0.0,
+    lateral_m: float = 0.0,
+    opening_m: float | None = None,
+) -> tuple[Segment, ...]:
+    """Open the jaws and close them again on the stem, after a close that went wrong.
+
+    The clipper's encoder tells two failures apart: jaws shut on nothing (the stem stands
+    deeper than estimated: ``advance_m`` reaches for it) and jaws stopped wide (a neighbouring
+    stem is between them as well: back off ``back_m`` out of the stems, come in again centred
+    ``lateral_m`` to the side with the jaws only ``opening_m`` open, so that they pass outside
+    it).
+
+    Args:
+        arm: The arm.
+        q_closed: The pose the jaws closed in [rad] (a planned pose on a line of ``pitch``).
+        pitch: The approach pitch [rad].
+        config: Speeds and dwells.
+        advance_m: How much deeper than before the jaws close [m] (>= 0).
+        back_m: How far to back off along the approach before coming in again [m] (>= 0).
+        lateral_m: Where the jaws close, to the side of the last close [m], along the
+            clipper's y axis (towards the left jaw); needs ``back_m`` > 0.
+        opening_m: Half-gap the jaws come in with [m]; None: fully open.
+
+    Returns:
+        The segments: ``reopen``, then ``back_off`` and ``narrow`` when asked, ``advance``,
+        ``close``.
+
+    Raises:
+        PlanningError: A point of the lines is out of reach.
+        RobotError: Negative distances, or an opening outside the clipper's range.
+    """
+    if advance_m < 0 or back_m < 0:
+        raise RobotError(f"advance_m and back_m must be >= 0 [m], got {advance_m}, {back_m}")
+    if lateral_m != 0 and not back_m > 0:
+        raise RobotError("a sideways regrip (lateral_m) must back off first (back_m > 0)")
+    cfg = config
+    c_open, c_closed, dt = arm.clipper.open, arm.clipper.closed, cfg.dt
+    opening = c_open if opening_m is None else float(opening_m)
+    if not c_closed < opening <= c_open:
+        raise RobotError(f"opening_m must be in ({c_closed}, {c_open}] [m], got {opening}")
+    q = arm.check_q(q_closed)
+    cut, _ = arm.fk(q)
+    d = approach_direction(arm, cut, pitch, yaw=float(q[0]))
+    side = arm.cut_pose(q)[:3, 1]
+    goal = cut + advance_m * d + lateral_m * side
+    segments = [Segment("reopen", _clipper_move(arm, q, c_closed, c_open, 0.0, dt))]
+    if back_m > 0:
+        back = cartesian_line(arm, q, cut - back_m * d, pitch, cfg.line, dt)
+        q = back.q[-1]
+        segments.append(Segment("back_off", _with_clipper(back, c_open)))
+    if opening < c_open:
+        segments.append(Segment("narrow", _clipper_move(arm, q, c_open, opening, 0.0, dt)))
+    advance = cartesian_line(arm, q, goal, pitch, cfg.line, dt)
+    q_end = advance.q[-1]
+    segments += [
+        Segment("advance", _with_clipper(advance, opening)),
+        Segment("close", _clipper_move(arm, q_end, opening, c_closed, cfg.cut_dwell_s, dt)),
+    ]
+    return tuple(segments)
 
 
 def order_targets(

@@ -2,6 +2,8 @@
 vision, planning), with the real-time factor. Medians over seeds.
 
     python scripts/bench_episode.py [--scenario rose_default] [--seeds 0:5] [--json out.json]
+
+--json writes the summary and, under "episodes", every episode's result.json record.
 """
 
 from __future__ import annotations
@@ -57,7 +59,7 @@ def main() -> int:
     print(json.dumps(out, indent=2))
     if a.json:
         with open(a.json, "w", encoding="utf-8") as f:
-            json.dump(out, f, indent=2)
+            json.dump({**out, "episodes": rows}, f, indent=2)
     return 0
 
 

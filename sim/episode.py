@@ -31,8 +31,11 @@ from robot import (
     JointTrajectory,
     PlanningError,
     RobotError,
+    Segment,
     order_targets,
+    plan_carry,
     plan_harvest,
+    plan_regrip,
     plan_trajectory,
     solve_ik,
 )
@@ -67,8 +70,32 @@ RETRY_DEEPER_M = 0.01
 FINAL_SETTLE_S = 0.6
 # Moves to and from the plant pass through a folded pose 0.25 m from the yaw axis: the shrub's
 # front face stands >= 0.3 m away (distance 0.62 m - canopy radius 0.25 m - leaves).
-HARVEST_CONFIG = HarvestConfig(transit_radius_m=0.25, carry_acceleration_scale=0.5)
+# Over the bin the clipper points down (DROP_PITCH): a bloom whose head hooks over an open
+# jaw slides off it instead of hanging there. The park pose the cameras look from keeps the
+# clipper level (pointing down raises the upper arm into the right camera's view).
+DROP_PITCH = -0.8
+HARVEST_CONFIG = HarvestConfig(
+    transit_radius_m=0.25, carry_acceleration_scale=0.5, drop_pitch=DROP_PITCH
+)
 RETRY_CONFIG = replace(HARVEST_CONFIG, pitches=(0.3, -0.3, 0.6, 0.0, -0.6, 0.9))
+# Regrips after a close the clipper's encoder (mean half-gap of the jaws) calls wrong, per
+# attempt. It reads below EMPTY_GAP_M when the jaws shut on nothing (a bloom stem, radius
+# 1.8..3.2 mm, reads 0.7..2.5 mm) and above WIDE_GAP_M when something thicker than a bloom
+# stem, or two stems, stopped them [m].
+MAX_REGRIPS = 2
+EMPTY_GAP_M = 0.0003
+WIDE_GAP_M = 0.003
+# Shut on nothing: reach this much deeper (the stem stands deeper than the cameras' view of the
+# bloom suggests; DEPTH_BIAS_M in sim.targets is the mean of that, the probe takes the spread).
+PROBE_STEP_M = 0.015
+# Stopped wide: back off this far, come in with the jaws between these half-gaps [m].
+REGRIP_BACK_M = 0.05
+MIN_OPENING_M = 0.006
+MAX_OPENING_M = 0.015
+# The clipper's geometry (arm.xml: pad faces 1 mm inside each jaw's slide origin) and the
+# crop's nominal stem radius, the controller's prior knowledge [m].
+PAD_FACE_M = 0.001
+STEM_RADIUS_M = 0.0025
 VIDEO_FPS = 20
 VIDEO_SIZE = (480, 360)
 
@@ -79,6 +106,7 @@ class _Attempt:
     start_s: float
     end_s: float | None = None
     cut: list[int] = field(default_factory=list)
+    regrips: int = 0
     failure: str | None = None  # unreachable / error, decided while acting
 
 
@@ -99,6 +127,7 @@ class _World:
     arm_qpos: np.ndarray
     act: np.ndarray
     clipper_act: int
+    clipper_sensors: tuple[int, int, int]  # sensordata of the encoders: gap, left, right jaw
     events: list[CameraShiftEvent | LightEvent]
     key_light: int
     base_light: np.ndarray
@@ -206,13 +235,65 @@ def _follow(
     return True
 
 
-def _execute(w: _World, plan: HarvestPlan, time_limit_s: float) -> tuple[list[int], bool]:
-    """Run a plan's segments in MuJoCo; return the stems cut and whether it ran to the end."""
+def _regrip_for(gap_m: float, left_m: float, right_m: float) -> dict[str, float] | None:
+    """What to try after a close, from the clipper's encoders [m]; None: the close looks right.
+
+    Args:
+        gap_m: Mean half-gap of the jaws.
+        left_m, right_m: Each jaw's slide (where its pad stopped).
+
+    Jaws shut on nothing: the stem stands deeper than estimated, reach deeper. Jaws stopped
+    wider than any bloom stem: a second stem is between them; the one nearer the clipper's
+    centre line is taken for the unit's (the aim is better than the neighbours' spacing), and
+    the jaws come in again centred on it, opened only halfway to the other.
+    """
+    if gap_m < EMPTY_GAP_M:
+        return {"advance_m": PROBE_STEP_M}
+    if gap_m <= WIDE_GAP_M:
+        return None
+    # Pad faces (clipper y, + towards the left jaw) and the centres of what they touch.
+    on_left = left_m + PAD_FACE_M - STEM_RADIUS_M
+    on_right = -(right_m + PAD_FACE_M) + STEM_RADIUS_M
+    centre, other = sorted((on_left, on_right), key=abs)
+    opening = float(np.clip(0.5 * abs(other - centre), MIN_OPENING_M, MAX_OPENING_M))
+    return {"back_m": REGRIP_BACK_M, "lateral_m": centre, "opening_m": opening}
+
+
+def _execute(
+    w: _World, plan: HarvestPlan, drop: np.ndarray, cfg: HarvestConfig, time_limit_s: float
+) -> tuple[list[int], bool, int]:
+    """Run a plan in MuJoCo, regripping while the clipper's encoder says the close went wrong.
+
+    Returns the stems cut, whether it ran to the end, and the number of regrips. Jaws still
+    shut on nothing after the regrips retreat and skip the bin (the episode parks next).
+    """
     cuts: list[int] = []
-    for seg in plan.segments:
-        if not _follow(w, seg.trajectory, seg.trajectory.q[:, 4], time_limit_s, cuts):
-            return cuts, False
-    return cuts, True
+
+    def run(segments: tuple[Segment, ...]) -> bool:
+        return all(
+            _follow(w, s.trajectory, s.trajectory.q[:, 4], time_limit_s, cuts) for s in segments
+        )
+
+    if not run(plan.segments[:3]):  # to_precut, approach, close
+        return cuts, False, 0
+    carry = plan.segments[3:]
+    q_closed, regrips = plan.q_cut, 0
+    while regrips < MAX_REGRIPS:
+        how = _regrip_for(*(float(w.data.sensordata[a]) for a in w.clipper_sensors))
+        if how is None:
+            break
+        try:
+            regrip = plan_regrip(w.arm, q_closed, plan.pitch, cfg, **how)
+            q_next = regrip[-1].trajectory.q[-1, :4]
+            after = plan_carry(w.arm, q_next, plan.pitch, drop, cfg)
+        except (PlanningError, RobotError):
+            break
+        if not run(regrip):
+            return cuts, False, regrips + 1
+        q_closed, carry, regrips = q_next, after, regrips + 1
+    if float(w.data.sensordata[w.clipper_sensors[0]]) < EMPTY_GAP_M:
+        carry = carry[:1]  # nothing held: retract only
+    return cuts, run(carry), regrips
 
 
 def _park(w: _World, time_limit_s: float) -> bool:
@@ -292,6 +373,10 @@ def _setup(scenario: Scenario, seed: int, video: bool) -> _World:
         arm_qpos=arm_qpos,
         act=act,
         clipper_act=clipper_act,
+        clipper_sensors=tuple(  # type: ignore[arg-type]
+            int(model.sensor_adr[model.sensor(f"{ARM_PREFIX}{n}").id])
+            for n in ("jaw_gap", "jaw_left", "jaw_right")
+        ),
         events=sorted(scenario.events, key=lambda e: e.time_s),
         key_light=key_light,
         base_light=model.light_diffuse[key_light].copy(),
@@ -526,7 +611,8 @@ def _run(
                 w.wall["planning"] += time.perf_counter() - t0
                 continue
             w.wall["planning"] += time.perf_counter() - t0
-            cuts, finished = _execute(w, plan, limit)
+            cfg = RETRY_CONFIG if seen_before else HARVEST_CONFIG
+            cuts, finished, attempt.regrips = _execute(w, plan, drop, cfg, limit)
             attempt.cut = cuts
             if not finished:
                 timed_out = True

@@ -25,18 +25,25 @@ def _world(seed: int = 0) -> tuple[E._World, list]:
     return w, scene_truth(w.model, w.data, w.scene, None)
 
 
-def _run_plan(w: E._World, cut_world: np.ndarray) -> list[int]:
+def _run_plan(w: E._World, cut_world: np.ndarray) -> tuple[list[int], int]:
+    """Plan and execute one harvest; the stems cut and the regrips the encoders asked for."""
+    drop = E._drop_position(w)
     plan = plan_harvest(
         w.arm,
         w.q(),
         w.to_arm(cut_world),
-        E._drop_position(w),
+        drop,
         clipper_start=float(w.data.ctrl[w.clipper_act]),
         config=E.HARVEST_CONFIG,
     )
-    cuts, finished = E._execute(w, plan, 1e9)
+    cuts, finished, regrips = E._execute(w, plan, drop, E.HARVEST_CONFIG, 1e9)
     assert finished
-    return cuts + E._hold(w, 0.6)
+    return cuts + E._hold(w, 0.6), regrips
+
+
+def _nearest(truth: list) -> int:
+    """The unit nearest the harvester: no other stem stands between the jaws and its stem."""
+    return min(range(len(truth)), key=lambda k: np.hypot(*truth[k].cut_point[:2]))
 
 
 def test_closing_on_air_cuts_nothing() -> None:
@@ -55,10 +62,10 @@ def test_jaws_on_a_stem_cut_it_and_friction_carries_the_bloom_to_the_bin() -> No
     """Driven to the true cut point (a physics test: the controller never sees the truth)."""
     w, truth = _world()
     try:
-        # The unit nearest the harvester: no other stem stands between the jaws and its stem.
-        i = min(range(len(truth)), key=lambda k: np.hypot(*truth[k].cut_point[:2]))
-        cuts = _run_plan(w, np.array(truth[i].cut_point))
+        i = _nearest(truth)
+        cuts, regrips = _run_plan(w, np.array(truth[i].cut_point))
         assert cuts == [i]  # only that stem, and it is cut
+        assert regrips == 0  # the encoders read a stem between the jaws at once
         assert not w.data.eq_active[w.cutter.weld[i]]
         others = [k for k in range(len(truth)) if k != i]
         assert all(w.data.eq_active[w.cutter.weld[k]] for k in others)
@@ -78,11 +85,39 @@ def test_a_cut_point_off_the_stem_misses() -> None:
     try:
         i = 0
         off = np.array(truth[i].cut_point) + np.array([0.0, 0.0, 0.12])  # in the flower head
-        cuts = _run_plan(w, off)
+        cuts, _ = _run_plan(w, off)
         assert i not in cuts
         assert w.data.eq_active[w.cutter.weld[i]]
     finally:
         w.renderer.close()
+
+
+def test_jaws_shut_on_nothing_reach_deeper_and_cut() -> None:
+    """Aimed 3.5 cm short of the stem: the encoders read the jaws shut, a regrip reaches it."""
+    w, truth = _world()
+    try:
+        i = _nearest(truth)
+        cut = np.array(truth[i].cut_point)
+        toward_arm = -cut * np.array([1.0, 1.0, 0.0]) / np.hypot(*cut[:2])  # arm base at origin
+        cuts, regrips = _run_plan(w, cut + 0.035 * toward_arm)
+        assert regrips >= 1
+        assert cuts == [i]
+    finally:
+        w.renderer.close()
+
+
+def test_regrip_rules_from_the_clipper_encoders() -> None:
+    assert E._regrip_for(-0.004, -0.004, -0.004) == {"advance_m": E.PROBE_STEP_M}  # shut
+    assert E._regrip_for(0.0015, 0.010, -0.007) is None  # a stem between the pads
+    # Stopped wide: the left pad on a stem 20 mm out, the right pad crossed over onto one
+    # near the centre line; come in again centred on that one, opened halfway to the other.
+    how = E._regrip_for(0.0085, 0.019, -0.002)
+    assert how is not None
+    right_face = -(-0.002 + E.PAD_FACE_M)
+    assert how["lateral_m"] == pytest.approx(right_face + E.STEM_RADIUS_M)
+    left_centre = 0.019 + E.PAD_FACE_M - E.STEM_RADIUS_M
+    assert how["opening_m"] == pytest.approx(0.5 * (left_centre - how["lateral_m"]))
+    assert how["back_m"] > 0
 
 
 @pytest.fixture(scope="module")

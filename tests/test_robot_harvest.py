@@ -14,10 +14,13 @@ from robot import (
     HarvestConfig,
     HarvestPlan,
     PlanningError,
+    RobotError,
     approach_direction,
     order_targets,
     path_length,
+    plan_carry,
     plan_harvest,
+    plan_regrip,
     servo_ctrl,
     solve_ik,
 )
@@ -89,6 +92,44 @@ def test_clipper_closes_before_retract_and_opens_over_the_bin(arm: Arm, plan: Ha
         BLOOM - 0.08 * approach_direction(arm, BLOOM, plan.pitch),
         atol=1e-6,
     )
+
+
+def test_a_regrip_backs_off_narrows_and_closes_deeper(arm: Arm, plan: HarvestPlan) -> None:
+    cfg = HarvestConfig()
+    regrip = plan_regrip(
+        arm,
+        plan.q_cut,
+        plan.pitch,
+        cfg,
+        advance_m=0.01,
+        back_m=0.05,
+        lateral_m=0.004,
+        opening_m=0.015,
+    )
+    assert tuple(s.label for s in regrip) == ("reopen", "back_off", "narrow", "advance", "close")
+    for prev, nxt in itertools.pairwise((plan.segment("close"), *regrip)):
+        np.testing.assert_allclose(nxt.trajectory.q[0], prev.trajectory.q[-1], atol=1e-9)
+    d = approach_direction(arm, BLOOM, plan.pitch)
+    segs = {s.label: s for s in regrip}
+    np.testing.assert_allclose(arm.fk(segs["back_off"].arm.q[-1])[0], BLOOM - 0.05 * d, atol=1e-6)
+    assert np.all(segs["back_off"].clipper == arm.clipper.open)  # out of the stems, jaws open
+    assert np.all(segs["advance"].clipper == pytest.approx(0.015))  # in again, narrower
+    side = arm.cut_pose(plan.q_cut)[:3, 1]  # the clipper's y axis: horizontal, across d
+    assert abs(side[2]) < 1e-9 and abs(side @ d) < 1e-9
+    end = BLOOM + 0.01 * d + 0.004 * side
+    np.testing.assert_allclose(arm.fk(segs["close"].arm.q[-1])[0], end, atol=1e-6)
+    assert segs["close"].clipper[-1] == pytest.approx(arm.clipper.closed)
+    # the carry is planned from where the regrip closed, and its retreat runs along the approach
+    carry = plan_carry(arm, segs["close"].arm.q[-1], plan.pitch, DROP, cfg)
+    assert tuple(s.label for s in carry) == ("retract", "to_bin", "open")
+    np.testing.assert_allclose(
+        arm.fk(carry[0].arm.q[-1])[0],
+        end - cfg.retract_offset_m * approach_direction(arm, end, plan.pitch),
+        atol=1e-6,
+    )
+    np.testing.assert_allclose(arm.fk(carry[-1].arm.q[-1])[0], DROP, atol=1e-4)
+    with pytest.raises(RobotError, match="opening_m"):
+        plan_regrip(arm, plan.q_cut, plan.pitch, cfg, opening_m=0.5)
 
 
 def test_mujoco_tracks_the_plan_within_3_mm(arm: Arm, plan: HarvestPlan) -> None:

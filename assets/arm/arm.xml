@@ -24,7 +24,9 @@
       <default class="jaw">
         <!-- A weak spring centres the floating pair once it lets go (1 N at 20 mm off centre). -->
         <joint type="slide" axis="0 1 0" damping="5" armature="0.005" frictionloss="2" stiffness="50" springref="0.0175"/>
-        <geom type="box" material="jaw_steel" mass="0.02"/>
+        <!-- Polished steel slides on plant tissue (friction ~0.3): a bloom knocked between the
+             open jaws falls out instead of riding along wedged between them. -->
+        <geom type="box" material="jaw_steel" mass="0.02" friction="0.3 0.005 0.0001" priority="1"/>
       </default>
       <default class="pad">
         <!-- Rubber pads: high friction, torsional friction (condim 4), stiff-but-soft contact.
@@ -112,6 +114,15 @@
          force splits over its two joints; STACK: 6 N held a 29 g bloom). -->
     <position name="clipper" tendon="jaw_gap" class="arm" kp="6000" kv="40" ctrlrange="-0.005 0.035" forcerange="-16 16" inheritrange="0"/>
   </actuator>
+
+  <sensor>
+    <!-- The clipper's encoder: the mean half-gap between the jaws [m]. Jaws that shut on nothing
+         read below zero (the pads meet), a stem between them reads about its radius. -->
+    <tendonpos name="jaw_gap" tendon="jaw_gap"/>
+    <!-- Each jaw's encoder [m]: where each pad stopped, so which side a second stem is on. -->
+    <jointpos name="jaw_left" joint="jaw_left"/>
+    <jointpos name="jaw_right" joint="jaw_right"/>
+  </sensor>
 
   <keyframe>
     <!-- Home: folded back above the pedestal, out of the cameras' view of the plant, jaws open. -->
