@@ -7,13 +7,16 @@ import pytest
 
 from vision.camera import Rig
 from vision.match import (
+    AlignParams,
+    Match,
     MultiMatchParams,
+    edge_pixel,
     match_multi,
     match_ncc,
     match_rose,
     refine_match,
 )
-from vision.pipeline import localize
+from vision.pipeline import PipelineParams, border_pixels, localize, plausible_match
 from vision.segment import Region, Segmentation
 from vision.synthetic import line_rig, make_scene, render_rig
 
@@ -224,3 +227,61 @@ def test_localize_on_synthetic_litchi_scene() -> None:
     for t in targets:
         assert t.position.shape == (3,) and t.pixels.shape == (len(t.cameras), 2)
         assert t.reprojection_error_px < 4.0
+
+
+def test_edges_recover_disparity_behind_a_nearer_occluder() -> None:
+    # A stem nearer than the bloom hides the bloom's left part; between the views it moves
+    # 6 px farther than the bloom (it is nearer), so the left end of the silhouette moves with
+    # the stem. Silhouette alignment mixes the stem's disparity in; the line-by-line ends keep
+    # the bloom's (the right ends are the bloom's own outline).
+    rig = line_rig(2, 0.1)
+    X = np.array([[0.0, 0.9, 0.0]])
+    segs = _segs(rig, X, np.random.default_rng(0), 0.0)
+    cut = []
+    for c, extra in ((0, 0.0), (1, 6.0)):
+        r = segs[c].regions[0]
+        h, w = r.mask.shape
+        _, xx = np.mgrid[0:h, 0:w]
+        edge = r.centroid[0] - r.bbox[0] - 0.3 * r.radius - extra  # stem's right edge
+        cut.append(Segmentation((_occlude(r, xx > edge),), segs[c].foreground))
+    m = match_rose(rig, cut, None)
+    assert len(m) == 1
+    true_b = rig[0].back_project_depth(m[0].pixels[:1], rig[0].depth(X))
+    true_u = rig[1].project(true_b)[0, 0]
+    aligned = refine_match(rig, cut, m[0], AlignParams(edges=False))
+    edged = refine_match(rig, cut, m[0])
+    assert abs(aligned.pixels[1, 0] - true_u) > 1.0  # biased towards the stem's disparity
+    assert abs(edged.pixels[1, 0] - true_u) < 0.35
+    # unoccluded: the ends agree with the alignment
+    full = edge_pixel(rig[0], rig[1], segs[0].regions[0], segs[1].regions[0])
+    assert full is not None
+    assert abs(full[0] - rig[1].project(X)[0, 0]) < 0.25
+
+
+def test_plausibility_rejects_merged_and_border_cut_regions() -> None:
+    rig = line_rig(2, 0.1)
+    cam = rig[0]
+    f = cam.K[0, 0]
+    z = np.array([0.9, 0.9])
+    p = PipelineParams(max_size_m=0.05, max_border_frac=1.0)
+
+    def check(region: Region) -> bool:
+        segs = [Segmentation((region,), np.zeros((cam.height, cam.width), np.uint8))] * 2
+        m = Match((0, 1), (0, 0), np.zeros((2, 2)), 1.0)
+        return plausible_match(segs, rig, m, z, p)
+
+    centre = np.array([cam.width / 2, cam.height / 2])
+    one = _disc(centre, 0.03 * f / 0.9)  # a 3 cm radius bloom at 0.9 m: sqrt(area) 5.3 cm
+    assert check(_disc(centre, 0.025 * f / 0.9))
+    assert not check(one)  # two blooms merged into one region look like this
+    # a bloom whose lower half lies below the image: its outline runs along the border
+    low = _disc(np.array([centre[0], cam.height - 1.0]), 0.02 * f / 0.9)
+    x0, y0, x1, y1 = low.bbox
+    keep = np.arange(y0, y1)[:, None] < cam.height
+    cut = _occlude(low, np.broadcast_to(keep, low.mask.shape))
+    rows = np.arange(y0, y1) < cam.height
+    cut = Region(cut.centroid, (x0, y0, x1, cam.height), int(cut.mask[rows].sum()),
+                 cut.mask[rows], cut.radius)  # fmt: skip
+    assert border_pixels(cut, cam.width, cam.height) > 0.0
+    assert not check(cut)
+    assert check(_disc(np.array([centre[0], cam.height - 40.0]), 0.02 * f / 0.9))

@@ -579,12 +579,15 @@ class AlignParams:
         step_px: Sampling step along the line [px].
         symmetric: Also align b onto a and average the two disparities (measured: no clear
             gain on the rendered scenes, so off by default; docs/vision.md).
+        edges: Then take the disparity from the silhouette ends line by line (`edge_pixel`:
+            robust to an occluder forming one side of the silhouette), when enough ends exist.
     """
 
     search_radius_frac: float = 0.6
     blur_px: float = 1.0
     step_px: float = 0.25
     symmetric: bool = False
+    edges: bool = True
 
 
 def _soft_mask(r: Region, pad: int, sigma: float) -> npt.NDArray[np.float32]:
@@ -690,5 +693,137 @@ def refine_match(
                 rev = rb.centroid - back
                 pix[k] = ra.centroid + 0.5 * (fwd + rev)
                 a = min(a, a2)
+            if (p is None or p.edges) and (ep := edge_pixel(rig[c0], rig[c], ra, rb)) is not None:
+                pix[k] = ep
             agree = min(agree, a)
     return Match(m.cameras, m.regions, pix, m.score, agree)
+
+
+# ---- disparity from the bloom's outline, line by line -----------------------------------------
+@dataclass(frozen=True)
+class EdgeParams:
+    """Disparity of a matched pair from the two ends of its silhouette on each epipolar line.
+
+    On every line parallel to the epipolar direction through a region, the silhouette has a
+    near-side and a far-side end; each end's shift between the views is one disparity sample.
+    An end formed by an occluder (a leaf, a stem or a bloom in front) moves with the nearer
+    occluder, so it gives a sample biased towards the camera; the bloom's own outline gives
+    the bloom's disparity. The median over both ends estimates the disparity when the ends
+    agree; when the two ends' medians differ by more than `side_gap_px`, one side is taken to
+    be formed by an occluder, and the farther (larger-depth) side is kept.
+
+    Attributes:
+        blur_px: Gaussian sigma softening the masks, for sub-pixel ends [px].
+        step_px: Sampling step along the lines [px].
+        max_slope: An end is used only where it moves less than this between neighbouring
+            lines (the ends on the top and bottom of a blob are ill-defined) [px per line].
+        border_px: Ends within this distance of the image border are not used [px].
+        min_samples: Fewer usable ends than this on both sides: keep the aligned pixel.
+        side_gap_px: Side medians differing more than this: keep the farther side [px].
+    """
+
+    blur_px: float = 0.7
+    step_px: float = 0.5
+    max_slope: float = 1.5
+    border_px: float = 1.5
+    min_samples: int = 6
+    side_gap_px: float = 2.5
+
+
+def _line_ends(
+    soft: npt.NDArray[np.float32],
+    origin: FloatArray,
+    base: FloatArray,
+    e: FloatArray,
+    s: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """First and last 0.5-crossings (T,), (T,) along e of a soft mask on lines base[t] + s e."""
+    pts = base[:, None, :] + s[None, :, None] * e[None, None, :] - origin[None, None, :]
+    prof = cv2.remap(
+        soft,
+        pts[..., 0].astype(np.float32),
+        pts[..., 1].astype(np.float32),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
+    )
+    above = prof >= 0.5
+    T, S = prof.shape
+    has = above.any(axis=1)
+    first = np.argmax(above, axis=1)
+    last = S - 1 - np.argmax(above[:, ::-1], axis=1)
+    rows = np.arange(T)
+    lo = np.full(T, np.nan)
+    hi = np.full(T, np.nan)
+    ok = has & (first > 0)
+    i = first[ok]
+    a, b = prof[rows[ok], i - 1], prof[rows[ok], i]
+    lo[ok] = s[i - 1] + (0.5 - a) / np.maximum(b - a, 1e-6) * (s[i] - s[i - 1])
+    ok = has & (last < S - 1)
+    j = last[ok]
+    a, b = prof[rows[ok], j], prof[rows[ok], j + 1]
+    hi[ok] = s[j] + (a - 0.5) / np.maximum(a - b, 1e-6) * (s[j + 1] - s[j])
+    return lo, hi
+
+
+def edge_pixel(
+    cam_a: Camera, cam_b: Camera, ra: Region, rb: Region, p: EdgeParams | None = None
+) -> FloatArray | None:
+    """The pixel of b that corresponds to a's centroid, from the silhouette ends line by line.
+
+    Lines run along b's epipolar direction through a's centroid; the same direction is used in
+    both images (cameras of a rig are near-parallel). Returns None when too few usable ends.
+    """
+    p = p or EdgeParams()
+    ua = _ideal(cam_a, ra.centroid[None])
+    p0, p1 = epipolar_segments(cam_a, cam_b, ua, DepthRange(0.05, 50.0))
+    p0, p1 = _distort(cam_b, p0)[0], _distort(cam_b, p1)[0]
+    e = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-12)  # towards larger depth
+    n = np.array([-e[1], e[0]])
+    q0 = p0 + e * float((rb.centroid - p0) @ e)
+    # the lines and their sampling cover both regions' boxes (in line coordinates)
+    s_lo = t_lo = np.inf
+    s_hi = t_hi = -np.inf
+    for r, base_pt in ((ra, ra.centroid), (rb, q0)):
+        x0, y0, x1, y1 = r.bbox
+        corners = np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]], float) - 0.5 - base_pt
+        cs, ct = corners @ e, corners @ n
+        s_lo, s_hi = min(s_lo, float(cs.min())), max(s_hi, float(cs.max()))
+        t_lo, t_hi = min(t_lo, float(ct.min())), max(t_hi, float(ct.max()))
+    s = np.arange(np.floor(s_lo) - 3.0, np.ceil(s_hi) + 3.0 + 1e-9, p.step_px)
+    t = np.arange(np.ceil(t_lo), np.floor(t_hi) + 1.0)
+    if len(t) == 0:
+        return None
+    pad = int(np.ceil(3 * p.blur_px)) + 1
+    out = []
+    bases = (ra.centroid[None] + t[:, None] * n[None], q0[None] + t[:, None] * n[None])
+    ends = []
+    for r, base, cam in ((ra, bases[0], cam_a), (rb, bases[1], cam_b)):
+        soft = _soft_mask(r, pad, p.blur_px)
+        origin = np.array(r.bbox[:2], float) - pad
+        lo, hi = _line_ends(soft, origin, base, e, s)
+        good = []
+        for x in (lo, hi):
+            pts = base + np.nan_to_num(x)[:, None] * e[None]
+            inside = (
+                (pts[:, 0] >= p.border_px)
+                & (pts[:, 0] <= cam.width - 1 - p.border_px)
+                & (pts[:, 1] >= p.border_px)
+                & (pts[:, 1] <= cam.height - 1 - p.border_px)
+            )
+            slope = np.abs(np.gradient(np.nan_to_num(x, nan=1e6))) if len(x) > 1 else x * 0
+            good.append(np.isfinite(x) & inside & (slope < p.max_slope))
+        ends.append((lo, hi, good))
+    (lo_a, hi_a, g_a), (lo_b, hi_b, g_b) = ends
+    for xa, xb, ga, gb in ((lo_a, lo_b, g_a[0], g_b[0]), (hi_a, hi_b, g_a[1], g_b[1])):
+        ok = ga & gb
+        out.append((xb - xa)[ok])
+    near_side, far_side = out
+    if len(near_side) + len(far_side) < 2 * p.min_samples:
+        return None
+    shift = float(np.median(np.concatenate(out)))
+    if len(near_side) >= p.min_samples and len(far_side) >= p.min_samples:
+        m_lo, m_hi = float(np.median(near_side)), float(np.median(far_side))
+        if abs(m_lo - m_hi) > p.side_gap_px:
+            shift = max(m_lo, m_hi)  # an occluder's end is nearer: smaller shift along e
+    return np.asarray(q0 + shift * e, dtype=np.float64)

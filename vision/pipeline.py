@@ -8,15 +8,15 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from vision.camera import FloatArray, Rig
 from vision.errors import VisionError
-from vision.match import Match, get_matcher, refine_match
-from vision.segment import SEGMENTERS, Segmentation, U8Array
+from vision.match import AlignParams, Match, get_matcher, refine_match
+from vision.segment import SEGMENTERS, Region, Segmentation, U8Array
 from vision.triangulate import triangulate
 
 # The default matching method per crop, for a stereo pair and for three or more cameras: the
@@ -78,6 +78,18 @@ class PipelineParams:
         align: Refine matched pixels by silhouette alignment along the epipolar line.
         min_agreement: With `align`, reject matches whose silhouettes correlate less than this
             after alignment (a bloom hidden differently in two views gives an unreliable depth).
+        edges: With `align`, take the disparity from the silhouette ends line by line
+            (`vision.match.edge_pixel`; an occluder's end moves with the occluder). None: the
+            crop's default (`CROP_CHECKS`: on for roses).
+        max_size_m: Reject targets whose region, in some matched camera, is larger than this at
+            the target's depth (square root of its area, back-projected) [m]: one bloom seen
+            from the side covers about 2r x 1.1r, i.e. sqrt(area) ~ 1.3 r (<= 47 mm for the
+            largest default bloom, r = 36 mm); a larger region is several blooms merged, and
+            its centre lies on none of them. None: the crop's default (`CROP_CHECKS`).
+        max_border_frac: Reject targets whose region, in some matched camera, runs along the
+            image border for more than this fraction of its diameter (2 sqrt(area / pi)): the
+            bloom's centre lies beyond the visible part, and no camera sees its outline there.
+            None: the crop's default (`CROP_CHECKS`).
     """
 
     max_reprojection_px: float = 4.0
@@ -85,6 +97,17 @@ class PipelineParams:
     far_m: float = 2.0
     align: bool = True
     min_agreement: float = 0.8
+    edges: bool | None = None
+    max_size_m: float | None = None
+    max_border_frac: float | None = None
+
+
+# Per crop, the defaults of PipelineParams.edges / max_size_m / max_border_frac (measured on
+# the rendered rose scenes, docs/vision.md; litchi keeps the behaviour it was measured with).
+CROP_CHECKS: Mapping[str, tuple[bool, float, float]] = {
+    "rose": (True, 0.05, 1.0),
+    "litchi": (False, np.inf, np.inf),
+}
 
 
 @dataclass(frozen=True)
@@ -133,6 +156,14 @@ def run_pipeline(
     """
     p = params or PipelineParams()
     m = resolve_method(crop, method, len(rig))
+    edges, max_size, max_border = CROP_CHECKS[crop]
+    p = replace(
+        p,
+        edges=edges if p.edges is None else p.edges,
+        max_size_m=max_size if p.max_size_m is None else p.max_size_m,
+        max_border_frac=max_border if p.max_border_frac is None else p.max_border_frac,
+    )
+    align = AlignParams(edges=bool(p.edges))
     if len(rig) < 2:
         raise VisionError("localize needs a rig of at least two cameras")
     rig.check_images(images)
@@ -142,7 +173,7 @@ def run_pipeline(
     t1 = time.perf_counter()
     matches = tuple(get_matcher(m)(rig, segs, images))
     if p.align:
-        matches = tuple(refine_match(rig, segs, mt) for mt in matches)
+        matches = tuple(refine_match(rig, segs, mt, align) for mt in matches)
     t2 = time.perf_counter()
     targets = []
     for mt in matches:
@@ -155,6 +186,8 @@ def run_pipeline(
         depths = np.array([c.depth(tri.position[None])[0] for c in cams])
         if np.any(depths < p.near_m) or np.any(depths > p.far_m):
             continue
+        if not plausible_match(segs, rig, mt, depths, p):
+            continue
         targets.append(Target(tri.position, mt.cameras, mt.pixels, tri.rms_px))
     t3 = time.perf_counter()
     timing = {
@@ -164,6 +197,39 @@ def run_pipeline(
         "total": (t3 - t0) * 1e3,
     }
     return Localization(tuple(targets), segs, matches, timing, m)
+
+
+def border_pixels(r: Region, width: int, height: int) -> int:
+    """Pixels of a region's mask on the image's outermost rows and columns."""
+    x0, y0, x1, y1 = r.bbox
+    n = 0
+    if x0 == 0:
+        n += int(r.mask[:, 0].sum())
+    if x1 == width:
+        n += int(r.mask[:, -1].sum())
+    if y0 == 0:
+        n += int(r.mask[0, :].sum())
+    if y1 == height:
+        n += int(r.mask[-1, :].sum())
+    return n
+
+
+def plausible_match(
+    segs: Sequence[Segmentation], rig: Rig, mt: Match, depths: FloatArray, p: PipelineParams
+) -> bool:
+    """Size-at-depth and image-border checks of a triangulated match (see PipelineParams)."""
+    for c, k, z in zip(mt.cameras, mt.regions, depths, strict=True):
+        if k < 0:
+            continue
+        r = segs[c].regions[k]
+        cam = rig[c]
+        if p.max_size_m is not None and np.sqrt(r.area) * z / cam.K[0, 0] > p.max_size_m:
+            return False
+        diameter = 2.0 * np.sqrt(r.area / np.pi)
+        limit = np.inf if p.max_border_frac is None else p.max_border_frac * diameter
+        if border_pixels(r, cam.width, cam.height) > limit:
+            return False
+    return True
 
 
 def localize(
