@@ -738,11 +738,12 @@ def _line_ends(
     s: FloatArray,
 ) -> tuple[FloatArray, FloatArray]:
     """First and last 0.5-crossings (T,), (T,) along e of a soft mask on lines base[t] + s e."""
-    pts = base[:, None, :] + s[None, :, None] * e[None, None, :] - origin[None, None, :]
+    b = (base - origin).astype(np.float32)
+    s32, e32 = s.astype(np.float32), e.astype(np.float32)
     prof = cv2.remap(
         soft,
-        pts[..., 0].astype(np.float32),
-        pts[..., 1].astype(np.float32),
+        b[:, 0:1] + s32[None] * e32[0],
+        b[:, 1:2] + s32[None] * e32[1],
         cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=0,
@@ -804,15 +805,19 @@ def edge_pixel(
         lo, hi = _line_ends(soft, origin, base, e, s)
         good = []
         for x in (lo, hi):
-            pts = base + np.nan_to_num(x)[:, None] * e[None]
+            fin = np.isfinite(x)
+            xf = np.where(fin, x, 1e6)
+            pts = base + np.where(fin, x, 0.0)[:, None] * e[None]
             inside = (
                 (pts[:, 0] >= p.border_px)
                 & (pts[:, 0] <= cam.width - 1 - p.border_px)
                 & (pts[:, 1] >= p.border_px)
                 & (pts[:, 1] <= cam.height - 1 - p.border_px)
             )
-            slope = np.abs(np.gradient(np.nan_to_num(x, nan=1e6))) if len(x) > 1 else x * 0
-            good.append(np.isfinite(x) & inside & (slope < p.max_slope))
+            # change to the neighbouring lines (both sides): small where the end is steep
+            d = np.abs(np.diff(xf))
+            slope = np.maximum(np.append(d, d[-1:]), np.insert(d, 0, d[:1])) if len(d) else xf
+            good.append(fin & inside & (slope < p.max_slope))
         ends.append((lo, hi, good))
     (lo_a, hi_a, g_a), (lo_b, hi_b, g_b) = ends
     for xa, xb, ga, gb in ((lo_a, lo_b, g_a[0], g_b[0]), (hi_a, hi_b, g_a[1], g_b[1])):

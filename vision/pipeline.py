@@ -163,7 +163,8 @@ def run_pipeline(
         max_size_m=max_size if p.max_size_m is None else p.max_size_m,
         max_border_frac=max_border if p.max_border_frac is None else p.max_border_frac,
     )
-    align = AlignParams(edges=bool(p.edges))
+    # with the ends giving the disparity, the alignment only measures the agreement: coarser
+    align = AlignParams(edges=True, step_px=0.5) if p.edges else AlignParams(edges=False)
     if len(rig) < 2:
         raise VisionError("localize needs a rig of at least two cameras")
     rig.check_images(images)
