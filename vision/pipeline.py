@@ -17,6 +17,7 @@ from vision.camera import FloatArray, Rig
 from vision.errors import VisionError
 from vision.match import AlignParams, Match, get_matcher, refine_match
 from vision.segment import SEGMENTERS, Region, Segmentation, U8Array
+from vision.shape import BloomFitParams, fit_bloom
 from vision.triangulate import triangulate
 
 # The default matching method per crop, for a stereo pair and for three or more cameras: the
@@ -90,6 +91,15 @@ class PipelineParams:
             image border for more than this fraction of its diameter (2 sqrt(area / pi)): the
             bloom's centre lies beyond the visible part, and no camera sees its outline there.
             None: the crop's default (`CROP_CHECKS`).
+        fit_cut: Re-centre targets whose region touches the image border in some matched
+            camera: an ellipse fitted to the region's own outline (not the border, not a
+            touching region), its semi-major axis bounded by the bloom radius prior at the
+            triangulated depth (`vision.shape.fit_bloom`), gives that camera's centre; the
+            target is the mean of the cameras' centres back-projected at their depths. A
+            target whose fit is ill-conditioned keeps its centroid, or is dropped when its
+            region runs along the border for more than `max_border_frac`. None: the crop's
+            default (`CROP_CHECKS`: on for roses).
+        bloom_fit: The ellipse fit's parameters (radius prior, conditioning thresholds).
     """
 
     max_reprojection_px: float = 4.0
@@ -100,13 +110,16 @@ class PipelineParams:
     edges: bool | None = None
     max_size_m: float | None = None
     max_border_frac: float | None = None
+    fit_cut: bool | None = None
+    bloom_fit: BloomFitParams = field(default_factory=BloomFitParams)
 
 
-# Per crop, the defaults of PipelineParams.edges / max_size_m / max_border_frac (measured on
-# the rendered rose scenes, docs/vision.md; litchi keeps the behaviour it was measured with).
-CROP_CHECKS: Mapping[str, tuple[bool, float, float]] = {
-    "rose": (True, 0.05, 1.0),
-    "litchi": (False, np.inf, np.inf),
+# Per crop, the defaults of PipelineParams.edges / max_size_m / max_border_frac / fit_cut
+# (measured on the rendered rose scenes, docs/vision.md; litchi keeps the behaviour it was
+# measured with).
+CROP_CHECKS: Mapping[str, tuple[bool, float, float, bool]] = {
+    "rose": (True, 0.05, 1.0, True),
+    "litchi": (False, np.inf, np.inf, False),
 }
 
 
@@ -156,13 +169,16 @@ def run_pipeline(
     """
     p = params or PipelineParams()
     m = resolve_method(crop, method, len(rig))
-    edges, max_size, max_border = CROP_CHECKS[crop]
+    edges, max_size, max_border, fit_cut = CROP_CHECKS[crop]
     p = replace(
         p,
         edges=edges if p.edges is None else p.edges,
         max_size_m=max_size if p.max_size_m is None else p.max_size_m,
         max_border_frac=max_border if p.max_border_frac is None else p.max_border_frac,
+        fit_cut=fit_cut if p.fit_cut is None else p.fit_cut,
     )
+    # with the cut-bloom fit, the border check applies only to targets the fit cannot centre
+    p_check = replace(p, max_border_frac=np.inf) if p.fit_cut else p
     # with the ends giving the disparity, the alignment only measures the agreement: coarser
     align = AlignParams(edges=True, step_px=0.5) if p.edges else AlignParams(edges=False)
     if len(rig) < 2:
@@ -187,9 +203,17 @@ def run_pipeline(
         depths = np.array([c.depth(tri.position[None])[0] for c in cams])
         if np.any(depths < p.near_m) or np.any(depths > p.far_m):
             continue
-        if not plausible_match(segs, rig, mt, depths, p):
+        if not plausible_match(segs, rig, mt, depths, p_check):
             continue
-        targets.append(Target(tri.position, mt.cameras, mt.pixels, tri.rms_px))
+        pos, pix = tri.position, mt.pixels
+        if p.fit_cut:
+            keep, fitted = centre_cut_bloom(segs, rig, mt, depths, p)
+            if not keep:
+                continue
+            if fitted is not None:
+                pos = fitted
+                pix = np.vstack([c.project(pos[None])[0] for c in cams])
+        targets.append(Target(pos, mt.cameras, pix, tri.rms_px))
     t3 = time.perf_counter()
     timing = {
         "segment": (t1 - t0) * 1e3,
@@ -231,6 +255,47 @@ def plausible_match(
         if border_pixels(r, cam.width, cam.height) > limit:
             return False
     return True
+
+
+def centre_cut_bloom(
+    segs: Sequence[Segmentation], rig: Rig, mt: Match, depths: FloatArray, p: PipelineParams
+) -> tuple[bool, FloatArray | None]:
+    """Whether to keep a target, and its position when its region touches the image border.
+
+    Per camera, the centre is the fitted bloom ellipse's (`vision.shape.fit_bloom`) when the
+    region touches the border and the fit is well-conditioned, else the region's centroid;
+    the position is the mean of these centres back-projected at the cameras' depths. Returns
+    (True, None) when no fit was used (keep the triangulated position), and (False, None) when
+    a region that runs along the border for more than `max_border_frac` of its diameter has no
+    well-conditioned fit (its centre lies beyond the image, unknown).
+    """
+    centres: list[FloatArray] = []
+    fitted: list[FloatArray] = []
+    failed = False
+    for c, k, z in zip(mt.cameras, mt.regions, depths, strict=True):
+        if k < 0:
+            continue
+        r = segs[c].regions[k]
+        cam = rig[c]
+        on_border = border_pixels(r, cam.width, cam.height)
+        centre = r.centroid
+        if on_border > 0:
+            fit = fit_bloom(
+                r, cam.width, cam.height, float(cam.K[0, 0]), float(z), segs[c].foreground,
+                p.bloom_fit,
+            )  # fmt: skip
+            if fit is not None and fit.ok:
+                fitted.append(cam.back_project_depth(fit.centre[None], z)[0])
+                continue
+            diameter = 2.0 * np.sqrt(r.area / np.pi)
+            limit = np.inf if p.max_border_frac is None else p.max_border_frac * diameter
+            failed |= on_border > limit
+        centres.append(cam.back_project_depth(centre[None], z)[0])
+    if fitted:
+        # the cameras whose fit determined the centre; the others' centroids when they are not
+        # cut by the border beyond the limit
+        return True, np.asarray(np.mean(fitted if failed else fitted + centres, axis=0))
+    return (False, None) if failed else (True, None)
 
 
 def localize(

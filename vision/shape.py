@@ -1,0 +1,219 @@
+"""Bloom centre from the visible part of its outline (a bloom cut by the image border).
+
+A rose bloom seen from the side is an ellipse-like silhouette whose long axis is the bloom's
+diameter (measured on the rendered scenes: width 1.97 r median, 1.88..2.08 r for 90 %; height
+0.87..1.35 r): its centre is the ellipse's centre. When the image border cuts the bloom, the
+region's centroid lies on the visible part, up to ~0.6 r from the centre. `fit_bloom` fits an
+ellipse to the outline points that belong to the bloom's own outline only -- not those on the
+image border, nor those next to another region (a touching bloom) -- with the semi-major axis
+bounded by the bloom radius prior at the bloom's depth, and says whether the fit determines
+the centre (enough of the outline seen around the centre, small residuals).
+
+Pure numpy / OpenCV / scipy: no camera model beyond the pixel size of the bloom.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from vision.camera import FloatArray
+from vision.segment import Region, U8Array
+
+
+@dataclass(frozen=True)
+class BloomFitParams:
+    """Ellipse fit of a bloom's visible outline.
+
+    Attributes:
+        radius_m: Bloom radius prior (min, max) [m]: the semi-major axis at the bloom's depth.
+        radius_slack: The prior's bounds are widened by this fraction (the depth of a cut bloom
+            is itself uncertain by a few per cent).
+        aspect: Bounds of minor / major semi-axis (side-on ~0.45..0.68; 1 = seen from above).
+        border_px: Outline points this close to the image border are not the bloom's [px].
+        min_points: Fewer usable outline points: no fit.
+        max_points: More are subsampled evenly to this many (speed).
+        iterations: Levenberg-Marquardt iterations (at most) per start.
+        min_coverage: The usable points must span at least this fraction of the 12 angular
+            sectors around the fitted centre (the centre is determined from several sides).
+        max_rms_px: Robust RMS of the inlier residuals above this: no fit [px].
+        max_centre_std_px: The centre's standard deviation from the fit's Jacobian above this
+            fraction of the semi-major axis: no fit (ill-conditioned).
+    """
+
+    radius_m: tuple[float, float] = (0.025, 0.035)
+    radius_slack: float = 0.1
+    aspect: tuple[float, float] = (0.35, 1.0)
+    border_px: float = 1.0
+    min_points: int = 12
+    max_points: int = 64
+    iterations: int = 30
+    min_coverage: float = 0.5
+    max_rms_px: float = 1.5
+    max_centre_std_px: float = 0.3
+
+
+@dataclass(frozen=True)
+class BloomFit:
+    """A fitted ellipse: centre (2,) [px], semi-axes a >= b [px], angle [rad], fit quality."""
+
+    centre: FloatArray
+    a: float
+    b: float
+    angle: float
+    rms_px: float
+    coverage: float
+    centre_std_px: float
+    ok: bool
+
+
+def outline_points(
+    r: Region, width: int, height: int, foreground: U8Array | None = None, border_px: float = 1.0
+) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    """A region's outline pixels (N, 2) (u, v) [px], and which are the bloom's own outline.
+
+    Not its own: pixels within `border_px` of the image border, and pixels next to foreground
+    that is not this region (`foreground`: the full-image uint8 mask of all regions; a touching
+    bloom split off this one).
+    """
+    m = np.pad(r.mask.astype(np.uint8), 1)
+    contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return np.zeros((0, 2)), np.zeros(0, bool)
+    c = max(contours, key=len).reshape(-1, 2).astype(np.float64)
+    pts = c + np.array(r.bbox[:2], float) - 1.0
+    own = (
+        (pts[:, 0] >= border_px)
+        & (pts[:, 0] <= width - 1 - border_px)
+        & (pts[:, 1] >= border_px)
+        & (pts[:, 1] <= height - 1 - border_px)
+    )
+    if foreground is not None:
+        x0, y0, x1, y1 = r.bbox
+        X0, Y0 = max(0, x0 - 2), max(0, y0 - 2)
+        X1, Y1 = min(width, x1 + 2), min(height, y1 + 2)
+        others = (foreground[Y0:Y1, X0:X1] > 0).astype(np.uint8)
+        others[y0 - Y0 : y1 - Y0, x0 - X0 : x1 - X0][r.mask] = 0
+        near = cv2.dilate(others, np.ones((5, 5), np.uint8))
+        ij = pts.astype(int)
+        hit = near[ij[:, 1] - Y0, ij[:, 0] - X0] > 0
+        own &= ~hit
+    return pts, own
+
+
+def _residuals(x: FloatArray, pts: FloatArray) -> FloatArray:
+    """Ray distances (..., N) of points to ellipses x (..., 5) = (cx, cy, a, b / a, angle)."""
+    cx, cy, a, k, th = (x[..., i, None] for i in range(5))
+    b = k * a
+    dx, dy = pts[:, 0] - cx, pts[:, 1] - cy
+    ct, st = np.cos(th), np.sin(th)
+    qx = ct * dx + st * dy
+    qy = ct * dy - st * dx
+    rho = np.sqrt((qx / a) ** 2 + (qy / b) ** 2)
+    # distance along the ray from the centre to the ellipse: |q| (1 - 1/rho)
+    return np.asarray(np.hypot(qx, qy) * (1.0 - 1.0 / np.maximum(rho, 1e-9)))
+
+
+def _lm(
+    x: FloatArray, pts: FloatArray, lo: FloatArray, hi: FloatArray, iterations: int
+) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+    """Bounded Levenberg-Marquardt with a soft-L1 loss (scale 1 px) by reweighting.
+
+    Returns the parameters, the residuals, the Jacobian (N, 5) and the robust cost.
+    """
+    h = np.array([1e-4, 1e-4, 1e-4, 1e-6, 1e-6])
+
+    def cost(r: FloatArray) -> float:
+        return float(np.sum(2.0 * (np.sqrt(1.0 + r * r) - 1.0)))
+
+    lam = 1e-3
+    r = _residuals(x, pts)
+    c = cost(r)
+    J = np.zeros((len(pts), 5))
+    for _ in range(iterations):
+        xs = x[None] + np.diag(h)
+        J = ((_residuals(xs, pts) - r[None]) / h[:, None]).T
+        w = 1.0 / np.sqrt(1.0 + r * r)
+        A = J.T @ (w[:, None] * J)
+        g = J.T @ (w * r)
+        improved = False
+        for _ in range(6):
+            try:
+                step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-9), -g)
+            except np.linalg.LinAlgError:
+                break
+            xn = np.clip(x + step, lo, hi)
+            rn = _residuals(xn, pts)
+            cn = cost(rn)
+            if cn < c:
+                x, r, improved = xn, rn, c - cn > 1e-6 * c
+                c = cn
+                lam = max(lam * 0.3, 1e-7)
+                break
+            lam *= 10.0
+        if not improved:
+            break
+    return x, r, J, c
+
+
+def fit_ellipse(
+    pts: FloatArray, a_range: tuple[float, float], p: BloomFitParams, guess: FloatArray
+) -> BloomFit | None:
+    """Bounded robust ellipse fit to outline points (N, 2); None when too few points."""
+    if len(pts) < p.min_points:
+        return None
+    if len(pts) > p.max_points:  # evenly along the outline: same fit, fewer residuals
+        pts = pts[np.linspace(0, len(pts) - 1, p.max_points).round().astype(int)]
+    a_lo, a_hi = a_range
+    k_lo, k_hi = p.aspect
+    a0 = 0.5 * (a_lo + a_hi)
+    lo = np.array([-np.inf, -np.inf, a_lo, k_lo, -2 * np.pi])
+    hi = np.array([np.inf, np.inf, a_hi, k_hi, 2 * np.pi])
+    best: tuple[FloatArray, FloatArray, FloatArray, float] | None = None
+    for th0 in (0.0, 0.5 * np.pi):  # long axis across or along the image rows
+        x0 = np.clip(np.array([guess[0], guess[1], a0, 0.6, th0]), lo, hi)
+        res = _lm(x0, pts, lo, hi, p.iterations)
+        if best is None or res[3] < best[3]:
+            best = res
+    assert best is not None
+    x, r, J, _ = best
+    inl = np.abs(r) < 3.0
+    rms = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else np.inf
+    # coverage: angular sectors around the centre holding inlier points
+    ang = np.arctan2(pts[inl, 1] - x[1], pts[inl, 0] - x[0])
+    sectors = np.unique(np.floor((ang + np.pi) / (2 * np.pi) * 12).astype(int) % 12)
+    coverage = len(sectors) / 12.0
+    Ji = J[inl] if inl.sum() > 5 else J
+    try:
+        cov = np.linalg.inv(Ji.T @ Ji + 1e-9 * np.eye(5)) * max(rms, 0.5) ** 2
+        std = float(np.sqrt(max(0.0, cov[0, 0]) + max(0.0, cov[1, 1])))
+    except np.linalg.LinAlgError:
+        std = np.inf
+    a = float(x[2])
+    ok = rms <= p.max_rms_px and coverage >= p.min_coverage and std <= p.max_centre_std_px * a
+    return BloomFit(
+        np.array([x[0], x[1]]), a, float(x[2] * x[3]), float(x[4]), rms, coverage, std, bool(ok)
+    )
+
+
+def fit_bloom(
+    r: Region,
+    width: int,
+    height: int,
+    focal_px: float,
+    depth_m: float,
+    foreground: U8Array | None = None,
+    p: BloomFitParams | None = None,
+) -> BloomFit | None:
+    """Fit the bloom ellipse of a region at a depth; None when too few own outline points."""
+    p = p or BloomFitParams()
+    pts, own = outline_points(r, width, height, foreground, p.border_px)
+    s = focal_px / depth_m
+    a_range = (
+        p.radius_m[0] * s * (1.0 - p.radius_slack),
+        p.radius_m[1] * s * (1.0 + p.radius_slack),
+    )
+    return fit_ellipse(pts[own], a_range, p, np.asarray(r.centroid, float))
