@@ -666,6 +666,36 @@ def align_pixel(
     return np.asarray(q0 + (s[k] + dk * p.step_px) * e, dtype=np.float64), float(vals[k])
 
 
+def silhouette_agreement(
+    ra: Region, rb: Region, pixel_b: FloatArray, p: AlignParams | None = None
+) -> float:
+    """The normalised correlation of the softened masks with a's centroid laid on `pixel_b`.
+
+    The value `align_pixel` reports at that shift (TM_CCORR_NORMED at the 4 integer offsets
+    around it, interpolated bilinearly), without searching the other shifts.
+    """
+    p = p or AlignParams()
+    pad = int(np.ceil(3 * p.blur_px))
+    ta = _soft_mask(ra, pad, p.blur_px)
+    tb = _soft_mask(rb, pad, p.blur_px)
+    ca_local = ra.centroid - np.array(ra.bbox[:2], float) + pad
+    tl = np.asarray(pixel_b, float) - ca_local  # a's soft mask top-left in b's image
+    org = np.floor(tl).astype(int)
+    fx, fy = float(tl[0] - org[0]), float(tl[1] - org[1])
+    th, tw = ta.shape
+    canvas = np.zeros((th + 1, tw + 1), np.float32)
+    bx, by = rb.bbox[0] - pad - int(org[0]), rb.bbox[1] - pad - int(org[1])
+    x0, y0 = max(0, bx), max(0, by)
+    x1, y1 = min(tw + 1, bx + tb.shape[1]), min(th + 1, by + tb.shape[0])
+    if x1 <= x0 or y1 <= y0:
+        return 0.0
+    canvas[y0:y1, x0:x1] = tb[y0 - by : y1 - by, x0 - bx : x1 - bx]
+    c = cv2.matchTemplate(canvas, ta, cv2.TM_CCORR_NORMED)  # (2, 2)
+    return float(
+        (1 - fy) * ((1 - fx) * c[0, 0] + fx * c[0, 1]) + fy * ((1 - fx) * c[1, 0] + fx * c[1, 1])
+    )
+
+
 def refine_match(
     rig: Rig, segs: Sequence[Segmentation], m: Match, p: AlignParams | None = None
 ) -> Match:
@@ -685,6 +715,14 @@ def refine_match(
         c, r = m.cameras[k], m.regions[k]
         if r >= 0:
             rb = segs[c].regions[r]
+            ep = None
+            if p is None or p.edges:
+                ep = edge_pixel(rig[c0], rig[c], ra, rb)
+            if ep is not None and not (p is not None and p.symmetric):
+                # the ends give the disparity: the alignment only measures the agreement there
+                pix[k], a = ep, silhouette_agreement(ra, rb, ep, p)
+                agree = min(agree, a)
+                continue
             pix[k], a = align_pixel(rig[c0], rig[c], ra, rb, p)
             if p is not None and p.symmetric:
                 # b -> a as well: the disparity of b's centroid, averaged with a's
@@ -693,7 +731,7 @@ def refine_match(
                 rev = rb.centroid - back
                 pix[k] = ra.centroid + 0.5 * (fwd + rev)
                 a = min(a, a2)
-            if (p is None or p.edges) and (ep := edge_pixel(rig[c0], rig[c], ra, rb)) is not None:
+            if ep is not None:
                 pix[k] = ep
             agree = min(agree, a)
     return Match(m.cameras, m.regions, pix, m.score, agree)

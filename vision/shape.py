@@ -49,7 +49,7 @@ class BloomFitParams:
     aspect: tuple[float, float] = (0.35, 1.0)
     border_px: float = 1.0
     min_points: int = 12
-    max_points: int = 64
+    max_points: int = 48
     iterations: int = 30
     min_coverage: float = 0.5
     max_rms_px: float = 1.5
@@ -119,42 +119,44 @@ def _residuals(x: FloatArray, pts: FloatArray) -> FloatArray:
 
 def _lm(
     x: FloatArray, pts: FloatArray, lo: FloatArray, hi: FloatArray, iterations: int
-) -> tuple[FloatArray, FloatArray, FloatArray, float]:
-    """Bounded Levenberg-Marquardt with a soft-L1 loss (scale 1 px) by reweighting.
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Bounded Levenberg-Marquardt with a soft-L1 loss (scale 1 px) by reweighting, run on
+    several starts x (S, 5) at once (one numpy pass per iteration for all of them).
 
-    Returns the parameters, the residuals, the Jacobian (N, 5) and the robust cost.
+    Returns the parameters (S, 5), residuals (S, N), Jacobians (S, N, 5) and robust costs (S,).
     """
+    S = x.shape[0]
     h = np.array([1e-4, 1e-4, 1e-4, 1e-6, 1e-6])
+    eye_h = np.diag(h)
 
-    def cost(r: FloatArray) -> float:
-        return float(np.sum(2.0 * (np.sqrt(1.0 + r * r) - 1.0)))
+    def cost(r: FloatArray) -> FloatArray:
+        return np.asarray(np.sum(2.0 * (np.sqrt(1.0 + r * r) - 1.0), axis=-1))
 
-    lam = 1e-3
+    lam = np.full(S, 1e-2)
     r = _residuals(x, pts)
     c = cost(r)
-    J = np.zeros((len(pts), 5))
+    J = np.zeros((S, len(pts), 5))
+    active = np.ones(S, bool)
     for _ in range(iterations):
-        xs = x[None] + np.diag(h)
-        J = ((_residuals(xs, pts) - r[None]) / h[:, None]).T
+        xs = x[:, None, :] + eye_h[None]  # (S, 5, 5)
+        J = np.swapaxes((_residuals(xs, pts) - r[:, None]) / h[None, :, None], 1, 2)
         w = 1.0 / np.sqrt(1.0 + r * r)
-        A = J.T @ (w[:, None] * J)
-        g = J.T @ (w * r)
-        improved = False
-        for _ in range(6):
-            try:
-                step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-9), -g)
-            except np.linalg.LinAlgError:
-                break
-            xn = np.clip(x + step, lo, hi)
-            rn = _residuals(xn, pts)
-            cn = cost(rn)
-            if cn < c:
-                x, r, improved = xn, rn, c - cn > 1e-6 * c
-                c = cn
-                lam = max(lam * 0.3, 1e-7)
-                break
-            lam *= 10.0
-        if not improved:
+        A = np.einsum("sni,sn,snj->sij", J, w, J)
+        g = np.einsum("sni,sn->si", J, w * r)
+        d = np.einsum("sii->si", A) + 1e-9
+        A = A + lam[:, None, None] * (d[:, :, None] * np.eye(5)[None])
+        step = np.linalg.solve(A, -g[..., None])[..., 0]
+        xn = np.clip(x + step, lo, hi)
+        rn = _residuals(xn, pts)
+        cn = cost(rn)
+        better = (cn < c) & active
+        x = np.where(better[:, None], xn, x)
+        r = np.where(better[:, None], rn, r)
+        small = np.max(np.abs(step[:, :3]), axis=1) < 1e-3
+        c = np.where(better, cn, c)
+        lam = np.where(better, np.maximum(lam * 0.2, 1e-7), lam * 10.0)
+        active &= ~(better & small) & (lam < 1e6)
+        if not active.any():
             break
     return x, r, J, c
 
@@ -172,14 +174,11 @@ def fit_ellipse(
     a0 = 0.5 * (a_lo + a_hi)
     lo = np.array([-np.inf, -np.inf, a_lo, k_lo, -2 * np.pi])
     hi = np.array([np.inf, np.inf, a_hi, k_hi, 2 * np.pi])
-    best: tuple[FloatArray, FloatArray, FloatArray, float] | None = None
-    for th0 in (0.0, 0.5 * np.pi):  # long axis across or along the image rows
-        x0 = np.clip(np.array([guess[0], guess[1], a0, 0.6, th0]), lo, hi)
-        res = _lm(x0, pts, lo, hi, p.iterations)
-        if best is None or res[3] < best[3]:
-            best = res
-    assert best is not None
-    x, r, J, _ = best
+    # two starts: the long axis across or along the image rows
+    x0 = np.array([[guess[0], guess[1], a0, 0.6, th0] for th0 in (0.0, 0.5 * np.pi)])
+    xs, rs, Js, cs = _lm(np.clip(x0, lo, hi), pts, lo, hi, p.iterations)
+    i = int(np.argmin(cs))
+    x, r, J = xs[i], rs[i], Js[i]
     inl = np.abs(r) < 3.0
     rms = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else np.inf
     # coverage: angular sectors around the centre holding inlier points
