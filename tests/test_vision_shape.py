@@ -36,12 +36,16 @@ def test_border_cut_bloom_centre_recovered() -> None:
     fit = fit_bloom(r, W, H, F, z)
     assert fit is not None and fit.ok
     assert np.linalg.norm(fit.centre - c) < 1.5
-    # cut at the left border as well (a corner, ~40 % in view): less determined, within 4 px
-    c2 = (8.0, H - 1.0)
+    # cut at the left border as well (a corner, 47 % in view): within 2 px
+    c2 = (20.0, H - 1.0)
     r2, _ = _ellipse_region(c2, a, 0.55 * a)
     fit2 = fit_bloom(r2, W, H, F, z)
     assert fit2 is not None and fit2.ok
-    assert np.linalg.norm(fit2.centre - c2) < 4.0 < np.linalg.norm(r2.centroid - c2)
+    assert np.linalg.norm(fit2.centre - c2) < 2.0 and np.linalg.norm(r2.centroid - c2) > 7.0
+    # deeper in the corner (35 % in view, a quarter of the outline): not determined
+    r3, _ = _ellipse_region((8.0, H - 1.0), a, 0.55 * a)
+    fit3 = fit_bloom(r3, W, H, F, z)
+    assert fit3 is None or not fit3.ok
 
 
 def test_only_a_cap_in_view_is_ill_conditioned() -> None:

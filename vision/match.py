@@ -591,7 +591,8 @@ class AlignParams:
 
 
 def _soft_mask(r: Region, pad: int, sigma: float) -> npt.NDArray[np.float32]:
-    m = np.pad(r.mask.astype(np.float32), pad)
+    m = cv2.copyMakeBorder(r.mask.view(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+    m = m.astype(np.float32)
     return np.asarray(cv2.GaussianBlur(m, (0, 0), sigma) if sigma > 0 else m, dtype=np.float32)
 
 
@@ -854,7 +855,11 @@ def edge_pixel(
             )
             # change to the neighbouring lines (both sides): small where the end is steep
             d = np.abs(np.diff(xf))
-            slope = np.maximum(np.append(d, d[-1:]), np.insert(d, 0, d[:1])) if len(d) else xf
+            slope = (
+                np.maximum(np.concatenate((d, d[-1:])), np.concatenate((d[:1], d)))
+                if len(d)
+                else xf
+            )
             good.append(fin & inside & (slope < p.max_slope))
         ends.append((lo, hi, good))
     (lo_a, hi_a, g_a), (lo_b, hi_b, g_b) = ends

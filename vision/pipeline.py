@@ -17,7 +17,7 @@ from vision.camera import FloatArray, Rig
 from vision.errors import VisionError
 from vision.match import AlignParams, Match, get_matcher, refine_match
 from vision.segment import SEGMENTERS, Region, Segmentation, U8Array
-from vision.shape import BloomFitParams, fit_bloom
+from vision.shape import BloomFit, BloomFitParams, fit_bloom
 from vision.triangulate import triangulate
 
 # The default matching method per crop, for a stereo pair and for three or more cameras: the
@@ -100,6 +100,9 @@ class PipelineParams:
             region runs along the border for more than `max_border_frac`. None: the crop's
             default (`CROP_CHECKS`: on for roses).
         bloom_fit: The ellipse fit's parameters (radius prior, conditioning thresholds).
+        max_fits: With `fit_cut`, stop after this many cameras' well-conditioned fits: their
+            mean is the centre (measured on rose_default 0-15: 2 instead of 1 gives the same
+            recall and precision, 0.02-0.04 mm less error, for twice the fitting time).
     """
 
     max_reprojection_px: float = 4.0
@@ -112,6 +115,7 @@ class PipelineParams:
     max_border_frac: float | None = None
     fit_cut: bool | None = None
     bloom_fit: BloomFitParams = field(default_factory=BloomFitParams)
+    max_fits: int = 1
 
 
 # Per crop, the defaults of PipelineParams.edges / max_size_m / max_border_frac / fit_cut
@@ -263,8 +267,10 @@ def centre_cut_bloom(
     """Whether to keep a target, and its position when its region touches the image border.
 
     Per camera, the centre is the fitted bloom ellipse's (`vision.shape.fit_bloom`) when the
-    region touches the border and the fit is well-conditioned, else the region's centroid;
-    the position is the mean of these centres back-projected at the cameras' depths. Returns
+    region touches the border and the fit is well-conditioned (at most `max_fits` cameras
+    are fitted; further cut cameras are skipped), else the region's centroid; the position is
+    the mean of these centres back-projected at the cameras' depths (of the fitted ones only
+    when a camera's region runs along the border beyond the limit without a fit). Returns
     (True, None) when no fit was used (keep the triangulated position), and (False, None) when
     a region that runs along the border for more than `max_border_frac` of its diameter has no
     well-conditioned fit (its centre lies beyond the image, unknown).
@@ -272,7 +278,8 @@ def centre_cut_bloom(
     centres: list[FloatArray] = []
     fitted: list[FloatArray] = []
     failed = False
-    for c, k, z in zip(mt.cameras, mt.regions, depths, strict=True):
+    prev: tuple[BloomFit, FloatArray] | None = None  # a fit, and its offset to the match pixel
+    for c, k, z, uv in zip(mt.cameras, mt.regions, depths, mt.pixels, strict=True):
         if k < 0:
             continue
         r = segs[c].regions[k]
@@ -280,12 +287,17 @@ def centre_cut_bloom(
         on_border = border_pixels(r, cam.width, cam.height)
         centre = r.centroid
         if on_border > 0:
+            if len(fitted) >= p.max_fits:
+                continue  # enough cameras' fits give the centre
+            # another camera's fit, moved by the match's correspondence, starts this one
+            start = None if prev is None else (prev[0], uv + prev[1])
             fit = fit_bloom(
                 r, cam.width, cam.height, float(cam.K[0, 0]), float(z), segs[c].foreground,
-                p.bloom_fit,
+                p.bloom_fit, start,
             )  # fmt: skip
             if fit is not None and fit.ok:
                 fitted.append(cam.back_project_depth(fit.centre[None], z)[0])
+                prev = (fit, fit.centre - uv)
                 continue
             diameter = 2.0 * np.sqrt(r.area / np.pi)
             limit = np.inf if p.max_border_frac is None else p.max_border_frac * diameter

@@ -169,6 +169,21 @@ def _check_image(image: npt.NDArray[Any]) -> U8Array:
 
 
 # ---- splitting ----------------------------------------------------------------------------
+# Block-based labelling (Grana): the same components as the default, 2-3x faster here.
+_CCL = cv2.CCL_GRANA
+
+
+def _peaks(dist: npt.NDArray[np.float32], m: BoolArray, above: float) -> int:
+    """Connected groups of 3x3 local maxima of dist inside m higher than `above`.
+
+    Every component of {dist > k} inside m holds one such group at least (its highest pixel):
+    fewer than two groups above k + min_depth, and no erosion level splits m.
+    """
+    d = np.where(m, dist, 0.0).astype(np.float32)
+    loc = ((d >= cv2.dilate(d, np.ones((3, 3), np.uint8))) & (d >= above)).astype(np.uint8)
+    return int(cv2.connectedComponentsWithAlgorithm(loc, 8, cv2.CV_32S, _CCL)[0]) - 1
+
+
 def _split_markers(mask: U8Array, dist: npt.NDArray[np.float32], p: SplitParams) -> list[BoolArray]:
     """Parts of one connected mask that survive repeated erosion as separate blobs."""
     out: list[BoolArray] = []
@@ -179,10 +194,12 @@ def _split_markers(mask: U8Array, dist: npt.NDArray[np.float32], p: SplitParams)
         found = False
         k = level + 1.0
         n_levels = 0
+        if _peaks(dist, m, k + p.min_depth_px) < 2:
+            k = np.inf  # a single peak: no level splits m
         while k < dmax - p.min_depth_px and n_levels < p.max_levels:
             n_levels += 1
             sub = ((dist > k) & m).astype(np.uint8)
-            n, lab = cv2.connectedComponents(sub, connectivity=8)
+            n, lab = cv2.connectedComponentsWithAlgorithm(sub, 8, cv2.CV_32S, _CCL)
             if n > 2:
                 parts = []
                 for j in range(1, n):
@@ -234,7 +251,7 @@ def regions_from_mask(
     mask: U8Array, split: SplitParams, refine: Callable[[Region], Region] | None = None
 ) -> tuple[Region, ...]:
     """Connected components of a binary mask, split into touching blobs, as regions."""
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, lab, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(mask, 8, cv2.CV_32S, _CCL)
     min_area = max(split.min_area_px, int(split.min_area_frac * mask.shape[0] * mask.shape[1]))
     regions: list[Region] = []
     for j in range(1, n):

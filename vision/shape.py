@@ -50,7 +50,7 @@ class BloomFitParams:
     border_px: float = 1.0
     min_points: int = 12
     max_points: int = 48
-    iterations: int = 30
+    iterations: int = 15
     min_coverage: float = 0.5
     max_rms_px: float = 1.5
     max_centre_std_px: float = 0.3
@@ -106,7 +106,7 @@ def outline_points(
 
 def _residuals(x: FloatArray, pts: FloatArray) -> FloatArray:
     """Ray distances (..., N) of points to ellipses x (..., 5) = (cx, cy, a, b / a, angle)."""
-    cx, cy, a, k, th = (x[..., i, None] for i in range(5))
+    cx, cy, a, k, th = x[..., 0:1], x[..., 1:2], x[..., 2:3], x[..., 3:4], x[..., 4:5]
     b = k * a
     dx, dy = pts[:, 0] - cx, pts[:, 1] - cy
     ct, st = np.cos(th), np.sin(th)
@@ -118,7 +118,12 @@ def _residuals(x: FloatArray, pts: FloatArray) -> FloatArray:
 
 
 def _lm(
-    x: FloatArray, pts: FloatArray, lo: FloatArray, hi: FloatArray, iterations: int
+    x: FloatArray,
+    pts: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    iterations: int,
+    p_tol: float = 0.05,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Bounded Levenberg-Marquardt with a soft-L1 loss (scale 1 px) by reweighting, run on
     several starts x (S, 5) at once (one numpy pass per iteration for all of them).
@@ -137,7 +142,7 @@ def _lm(
     c = cost(r)
     J = np.zeros((S, len(pts), 5))
     active = np.ones(S, bool)
-    for _ in range(iterations):
+    for it in range(iterations):
         xs = x[:, None, :] + eye_h[None]  # (S, 5, 5)
         J = np.swapaxes((_residuals(xs, pts) - r[:, None]) / h[None, :, None], 1, 2)
         w = 1.0 / np.sqrt(1.0 + r * r)
@@ -152,19 +157,52 @@ def _lm(
         better = (cn < c) & active
         x = np.where(better[:, None], xn, x)
         r = np.where(better[:, None], rn, r)
-        small = np.max(np.abs(step[:, :3]), axis=1) < 1e-3
+        small = (np.max(np.abs(step[:, :3]), axis=1) < p_tol) | (c - cn < 1e-3 * c)
         c = np.where(better, cn, c)
         lam = np.where(better, np.maximum(lam * 0.2, 1e-7), lam * 10.0)
         active &= ~(better & small) & (lam < 1e6)
-        if not active.any():
+        # done when every start has converged, or (after a few steps) the best one has
+        if not active.any() or (it >= 4 and not active[int(np.argmin(c))]):
             break
     return x, r, J, c
 
 
+def _algebraic_ellipse(pts: FloatArray) -> FloatArray | None:
+    """Least-squares conic A x^2 + B xy + C y^2 + D x + E y = 1 (points centred and scaled)
+    as (cx, cy, a, b / a, angle), or None when it is not an ellipse."""
+    m = pts.mean(axis=0)
+    sc = float(np.abs(pts - m).max()) or 1.0
+    x, y = ((pts - m) / sc).T
+    D = np.stack([x * x, x * y, y * y, x, y], axis=1)
+    A, B, C, Dx, Ey = np.linalg.lstsq(D, np.ones(len(x)), rcond=None)[0]
+    det = 4 * A * C - B * B
+    if det <= 1e-12:
+        return None
+    x0 = (B * Ey - 2 * C * Dx) / det
+    y0 = (B * Dx - 2 * A * Ey) / det
+    f = 1 + A * x0 * x0 + B * x0 * y0 + C * y0 * y0  # value at the centre, moved to the right
+    M = np.array([[A, B / 2], [B / 2, C]]) / f
+    w, V = np.linalg.eigh(M)
+    if w[0] <= 0:
+        return None
+    # smaller eigenvalue: the long axis
+    a, b = 1 / np.sqrt(w[0]), 1 / np.sqrt(w[1])
+    th = float(np.arctan2(V[1, 0], V[0, 0]))
+    return np.array([m[0] + sc * x0, m[1] + sc * y0, sc * a, b / a, th])
+
+
 def fit_ellipse(
-    pts: FloatArray, a_range: tuple[float, float], p: BloomFitParams, guess: FloatArray
+    pts: FloatArray,
+    a_range: tuple[float, float],
+    p: BloomFitParams,
+    guess: FloatArray,
+    start: BloomFit | None = None,
 ) -> BloomFit | None:
-    """Bounded robust ellipse fit to outline points (N, 2); None when too few points."""
+    """Bounded robust ellipse fit to outline points (N, 2); None when too few points.
+
+    Starts: the algebraic conic fit, and either `start` (the same bloom's fit in another camera,
+    moved to `guess`) or the long axis across / along the rows at `guess`.
+    """
     if len(pts) < p.min_points:
         return None
     if len(pts) > p.max_points:  # evenly along the outline: same fit, fewer residuals
@@ -174,11 +212,34 @@ def fit_ellipse(
     a0 = 0.5 * (a_lo + a_hi)
     lo = np.array([-np.inf, -np.inf, a_lo, k_lo, -2 * np.pi])
     hi = np.array([np.inf, np.inf, a_hi, k_hi, 2 * np.pi])
-    # two starts: the long axis across or along the image rows
-    x0 = np.array([[guess[0], guess[1], a0, 0.6, th0] for th0 in (0.0, 0.5 * np.pi)])
-    xs, rs, Js, cs = _lm(np.clip(x0, lo, hi), pts, lo, hi, p.iterations)
+    # one start near the answer: the other camera's fit, else the algebraic conic fit; the
+    # generic starts (long axis across / along the rows) when there is neither or the fit from
+    # it is not well-conditioned
+    generic = np.array([[guess[0], guess[1], a0, 0.6, th0] for th0 in (0.0, 0.5 * np.pi)])
+    if start is not None:
+        first = np.array([[guess[0], guess[1], start.a, start.b / start.a, start.angle]])
+    else:
+        alg = _algebraic_ellipse(pts)
+        first = generic if alg is None else alg[None]
+    fit = _finish(pts, *_best(_lm(np.clip(first, lo, hi), pts, lo, hi, p.iterations)), p)
+    if fit.ok or first is generic or fit.rms_px <= p.max_rms_px:
+        return fit  # (a good fit to too little of the outline: another start will not help)
+    again = _finish(pts, *_best(_lm(np.clip(generic, lo, hi), pts, lo, hi, p.iterations)), p)
+    return again if again.ok or again.rms_px < fit.rms_px else fit
+
+
+def _best(
+    res: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    xs, rs, Js, cs = res
     i = int(np.argmin(cs))
-    x, r, J = xs[i], rs[i], Js[i]
+    return xs[i], rs[i], Js[i]
+
+
+def _finish(
+    pts: FloatArray, x: FloatArray, r: FloatArray, J: FloatArray, p: BloomFitParams
+) -> BloomFit:
+    """The fit's quality: inlier RMS, angular coverage, centre standard deviation."""
     inl = np.abs(r) < 3.0
     rms = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else np.inf
     # coverage: angular sectors around the centre holding inlier points
@@ -206,8 +267,13 @@ def fit_bloom(
     depth_m: float,
     foreground: U8Array | None = None,
     p: BloomFitParams | None = None,
+    start: tuple[BloomFit, FloatArray] | None = None,
 ) -> BloomFit | None:
-    """Fit the bloom ellipse of a region at a depth; None when too few own outline points."""
+    """Fit the bloom ellipse of a region at a depth; None when too few own outline points.
+
+    `start`: the same bloom's fit in another camera and where its centre lies in this image
+    (one start near the answer instead of two generic ones).
+    """
     p = p or BloomFitParams()
     pts, own = outline_points(r, width, height, foreground, p.border_px)
     s = focal_px / depth_m
@@ -215,4 +281,6 @@ def fit_bloom(
         p.radius_m[0] * s * (1.0 - p.radius_slack),
         p.radius_m[1] * s * (1.0 + p.radius_slack),
     )
+    if start is not None:
+        return fit_ellipse(pts[own], a_range, p, start[1], start[0])
     return fit_ellipse(pts[own], a_range, p, np.asarray(r.centroid, float))
