@@ -104,6 +104,23 @@ def outline_points(
     return pts, own
 
 
+# Small systems are solved with OpenCV, not numpy.linalg: numpy's LAPACK (OpenBLAS) starts its
+# thread pool for them, and on a loaded machine its spinning threads doubled the pipeline's
+# median wall time (measured: 37 ms vs 21 ms with OPENBLAS_NUM_THREADS=1).
+def _solve(A: FloatArray, b: FloatArray) -> FloatArray:
+    ok, x = cv2.solve(A, b.reshape(-1, 1), flags=cv2.DECOMP_LU)
+    if not ok:
+        ok, x = cv2.solve(A, b.reshape(-1, 1), flags=cv2.DECOMP_SVD)
+    return np.asarray(x, dtype=np.float64).ravel()
+
+
+def _inverse(A: FloatArray) -> FloatArray:
+    ret, inv = cv2.invert(A, flags=cv2.DECOMP_LU)
+    if ret == 0:
+        raise ValueError("singular")
+    return np.asarray(inv, dtype=np.float64)
+
+
 def _residuals(x: FloatArray, pts: FloatArray) -> FloatArray:
     """Ray distances (..., N) of points to ellipses x (..., 5) = (cx, cy, a, b / a, angle)."""
     cx, cy, a, k, th = x[..., 0:1], x[..., 1:2], x[..., 2:3], x[..., 3:4], x[..., 4:5]
@@ -150,7 +167,7 @@ def _lm(
         g = np.einsum("sni,sn->si", J, w * r)
         d = np.einsum("sii->si", A) + 1e-9
         A = A + lam[:, None, None] * (d[:, :, None] * np.eye(5)[None])
-        step = np.linalg.solve(A, -g[..., None])[..., 0]
+        step = np.stack([_solve(A[i], -g[i]) for i in range(S)])
         xn = np.clip(x + step, lo, hi)
         rn = _residuals(xn, pts)
         cn = cost(rn)
@@ -174,7 +191,7 @@ def _algebraic_ellipse(pts: FloatArray) -> FloatArray | None:
     sc = float(np.abs(pts - m).max()) or 1.0
     x, y = ((pts - m) / sc).T
     D = np.stack([x * x, x * y, y * y, x, y], axis=1)
-    A, B, C, Dx, Ey = np.linalg.lstsq(D, np.ones(len(x)), rcond=None)[0]
+    A, B, C, Dx, Ey = _solve(D.T @ D, D.sum(axis=0))
     det = 4 * A * C - B * B
     if det <= 1e-12:
         return None
@@ -182,12 +199,16 @@ def _algebraic_ellipse(pts: FloatArray) -> FloatArray | None:
     y0 = (B * Dx - 2 * A * Ey) / det
     f = 1 + A * x0 * x0 + B * x0 * y0 + C * y0 * y0  # value at the centre, moved to the right
     M = np.array([[A, B / 2], [B / 2, C]]) / f
-    w, V = np.linalg.eigh(M)
-    if w[0] <= 0:
+    # eigenvalues of the symmetric 2x2 M; the smaller one is the long axis
+    tr, dt = M[0, 0] + M[1, 1], M[0, 0] * M[1, 1] - M[0, 1] ** 2
+    disc = np.sqrt(max(0.0, 0.25 * tr * tr - dt))
+    w0, w1 = 0.5 * tr - disc, 0.5 * tr + disc
+    if w0 <= 0:
         return None
-    # smaller eigenvalue: the long axis
-    a, b = 1 / np.sqrt(w[0]), 1 / np.sqrt(w[1])
-    th = float(np.arctan2(V[1, 0], V[0, 0]))
+    a, b = 1 / np.sqrt(w0), 1 / np.sqrt(w1)
+    th = float(np.arctan2(w0 - M[0, 0], M[0, 1])) if abs(M[0, 1]) > 1e-15 else (
+        0.0 if M[0, 0] <= M[1, 1] else 0.5 * np.pi
+    )  # fmt: skip
     return np.array([m[0] + sc * x0, m[1] + sc * y0, sc * a, b / a, th])
 
 
@@ -248,9 +269,9 @@ def _finish(
     coverage = len(sectors) / 12.0
     Ji = J[inl] if inl.sum() > 5 else J
     try:
-        cov = np.linalg.inv(Ji.T @ Ji + 1e-9 * np.eye(5)) * max(rms, 0.5) ** 2
+        cov = _inverse(Ji.T @ Ji + 1e-9 * np.eye(5)) * max(rms, 0.5) ** 2
         std = float(np.sqrt(max(0.0, cov[0, 0]) + max(0.0, cov[1, 1])))
-    except np.linalg.LinAlgError:
+    except ValueError:
         std = np.inf
     a = float(x[2])
     ok = rms <= p.max_rms_px and coverage >= p.min_coverage and std <= p.max_centre_std_px * a
