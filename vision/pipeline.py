@@ -279,12 +279,16 @@ def centre_cut_bloom(
     fitted: list[FloatArray] = []
     failed = False
     prev: tuple[BloomFit, FloatArray] | None = None  # a fit, and its offset to the match pixel
+    views = []
     for c, k, z, uv in zip(mt.cameras, mt.regions, depths, mt.pixels, strict=True):
-        if k < 0:
-            continue
-        r = segs[c].regions[k]
+        if k >= 0:
+            r = segs[c].regions[k]
+            b = border_pixels(r, rig[c].width, rig[c].height)
+            views.append((b / (2.0 * np.sqrt(r.area / np.pi)), c, r, b, float(z), uv))
+    # the views least cut by the border first: the likeliest well-conditioned fit
+    views.sort(key=lambda v: (v[0], v[1]))
+    for _, c, r, on_border, z, uv in views:
         cam = rig[c]
-        on_border = border_pixels(r, cam.width, cam.height)
         centre = r.centroid
         if on_border > 0:
             if len(fitted) >= p.max_fits:
