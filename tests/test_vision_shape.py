@@ -7,7 +7,7 @@ import numpy as np
 from vision.match import Match
 from vision.pipeline import PipelineParams, centre_cut_bloom
 from vision.segment import Region, Segmentation
-from vision.shape import fit_bloom
+from vision.shape import BloomFitParams, fit_bloom
 from vision.synthetic import line_rig
 
 W, H, F = 640, 480, 800.0
@@ -91,3 +91,28 @@ def test_pipeline_recentres_a_border_cut_target() -> None:
     r_in, full_in = _ellipse_region((330.0, 240.0), a, 0.55 * a)
     segs_in = [Segmentation((r_in,), (full_in * 255).astype(np.uint8))] * 2
     assert centre_cut_bloom(segs_in, rig, m, depths, PipelineParams()) == (True, None)
+
+
+def test_occluded_bloom_recentred_when_asked() -> None:
+    # a leaf in front hides the right end of a bloom inside the image
+    rig = line_rig(2, 0.1, f=F, width=W, height=H)
+    X = rig[0].back_project_depth(np.array([[300.0, 240.0]]), 0.8)[0]
+    a = 0.03 * F / 0.8
+    yy, xx = np.mgrid[0:H, 0:W]
+    segs, pix = [], []
+    for cam in rig.cameras:
+        uv = cam.project(X[None])[0]
+        leaf = np.hypot(xx - uv[0] - 0.9 * a, yy - uv[1] + 4.0) < 0.5 * a  # a round leaf
+        r, full = _ellipse_region((float(uv[0]), float(uv[1])), a, 0.55 * a, keep=~leaf)
+        segs.append(Segmentation((r,), ((full & ~leaf) * 255).astype(np.uint8)))
+        pix.append(
+            cam.project(rig[0].back_project_depth(segs[0].regions[0].centroid[None], 0.8))[0]
+        )
+    m = Match((0, 1), (0, 0), np.array(pix), 1.0)
+    depths = np.array([0.8, 0.8])
+    assert centre_cut_bloom(segs, rig, m, depths, PipelineParams()) == (True, None)  # off
+    pp = PipelineParams(fit_below_solidity=0.95, bloom_fit=BloomFitParams(concave_px=2.0))
+    keep, pos = centre_cut_bloom(segs, rig, m, depths, pp)
+    assert keep and pos is not None
+    off = np.linalg.norm(rig[0].back_project_depth(segs[0].regions[0].centroid[None], 0.8)[0] - X)
+    assert off > 0.003 and np.linalg.norm(pos - X) < 0.5 * off

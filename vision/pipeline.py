@@ -11,6 +11,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+import cv2
 import numpy as np
 
 from vision.camera import FloatArray, Rig
@@ -103,6 +104,10 @@ class PipelineParams:
         max_fits: With `fit_cut`, stop after this many cameras' well-conditioned fits: their
             mean is the centre (measured on rose_default 0-15: 2 instead of 1 gives the same
             recall and precision, 0.02-0.04 mm less error, for twice the fitting time).
+        fit_below_solidity: With `fit_cut`, also fit regions inside the image whose area is
+            less than this fraction of their convex hull's (a bloom cut by an occluder). Off
+            (0): at 0.95, rose_default 0-7 / 8-15 mean error 4.74 -> 4.60 / 4.98 -> 4.79 mm,
+            same recall and precision, +8 ms per pair (a fit for most targets).
     """
 
     max_reprojection_px: float = 4.0
@@ -116,6 +121,7 @@ class PipelineParams:
     fit_cut: bool | None = None
     bloom_fit: BloomFitParams = field(default_factory=BloomFitParams)
     max_fits: int = 1
+    fit_below_solidity: float = 0.0
 
 
 # Per crop, the defaults of PipelineParams.edges / max_size_m / max_border_frac / fit_cut
@@ -261,6 +267,13 @@ def plausible_match(
     return True
 
 
+def solidity(r: Region) -> float:
+    """Area over convex-hull area of a region (the hull grown by half a pixel all round)."""
+    c, _ = cv2.findContours(r.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    hull = cv2.convexHull(max(c, key=len))
+    return float(r.area / max(1.0, cv2.contourArea(hull) + 0.5 * cv2.arcLength(hull, True)))
+
+
 def centre_cut_bloom(
     segs: Sequence[Segmentation], rig: Rig, mt: Match, depths: FloatArray, p: PipelineParams
 ) -> tuple[bool, FloatArray | None]:
@@ -283,7 +296,9 @@ def centre_cut_bloom(
     for c, k, z, uv in zip(mt.cameras, mt.regions, depths, mt.pixels, strict=True):
         if k >= 0:
             r = segs[c].regions[k]
-            b = border_pixels(r, rig[c].width, rig[c].height)
+            b = float(border_pixels(r, rig[c].width, rig[c].height))
+            if b == 0 and p.fit_below_solidity > 0 and solidity(r) < p.fit_below_solidity:
+                b = 1e-9  # fitted like a cut one, never counted as cut beyond the limit
             views.append((b / (2.0 * np.sqrt(r.area / np.pi)), c, r, b, float(z), uv))
     # the views least cut by the border first: the likeliest well-conditioned fit
     views.sort(key=lambda v: (v[0], v[1]))

@@ -34,6 +34,12 @@ class BloomFitParams:
             is itself uncertain by a few per cent).
         aspect: Bounds of minor / major semi-axis (side-on ~0.45..0.68; 1 = seen from above).
         border_px: Outline points this close to the image border are not the bloom's [px].
+        concave_px: Outline points more than this inside the region's convex hull are not the
+            bloom's (an occluder's concave edge); 0 = off. Measured on rose_default 0-7 / 8-15
+            (border-cut fits only): 2 px -> recall 88.1 / 84.9 % (-1 bloom each), precision
+            98.4 / 95.7 %, mean error 4.56 / 4.64 mm (from 89.6 / 86.3 %, 100 / 95.8 %, 4.74 /
+            4.98 mm); 3 px -> 88.1 / 86.3 %, 100 / 95.8 %, 4.56 / 4.95 mm. With
+            `PipelineParams.fit_below_solidity` = 0.95 and 2 px: 4.29 / 4.37 mm.
         min_points: Fewer usable outline points: no fit.
         max_points: More are subsampled evenly to this many (speed).
         iterations: Levenberg-Marquardt iterations (at most) per start.
@@ -48,6 +54,7 @@ class BloomFitParams:
     radius_slack: float = 0.1
     aspect: tuple[float, float] = (0.35, 1.0)
     border_px: float = 1.0
+    concave_px: float = 0.0
     min_points: int = 12
     max_points: int = 48
     iterations: int = 15
@@ -71,13 +78,19 @@ class BloomFit:
 
 
 def outline_points(
-    r: Region, width: int, height: int, foreground: U8Array | None = None, border_px: float = 1.0
+    r: Region,
+    width: int,
+    height: int,
+    foreground: U8Array | None = None,
+    border_px: float = 1.0,
+    concave_px: float = 0.0,
 ) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
     """A region's outline pixels (N, 2) (u, v) [px], and which are the bloom's own outline.
 
-    Not its own: pixels within `border_px` of the image border, and pixels next to foreground
-    that is not this region (`foreground`: the full-image uint8 mask of all regions; a touching
-    bloom split off this one).
+    Not its own: pixels within `border_px` of the image border, pixels more than `concave_px`
+    inside the region's convex hull (when > 0; a concavity: an occluder's outline bites into
+    the bloom), and pixels next to foreground that is not this region (`foreground`: the
+    full-image uint8 mask of all regions; a touching bloom split off this one).
     """
     m = np.pad(r.mask.astype(np.uint8), 1)
     contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
@@ -91,6 +104,14 @@ def outline_points(
         & (pts[:, 1] >= border_px)
         & (pts[:, 1] <= height - 1 - border_px)
     )
+    if concave_px > 0:  # concavities (an occluder's outline bites into the bloom)
+        hull = cv2.convexHull(c.astype(np.int32))
+        filled = np.zeros(m.shape, np.uint8)
+        cv2.fillConvexPoly(filled, hull, 1)
+        e = 2 * int(np.ceil(concave_px)) + 1
+        inner = np.asarray(cv2.erode(filled, np.ones((e, e), np.uint8)))
+        ci = c.astype(int)
+        own &= inner[ci[:, 1], ci[:, 0]] == 0
     if foreground is not None:
         x0, y0, x1, y1 = r.bbox
         X0, Y0 = max(0, x0 - 2), max(0, y0 - 2)
@@ -296,7 +317,7 @@ def fit_bloom(
     (one start near the answer instead of two generic ones).
     """
     p = p or BloomFitParams()
-    pts, own = outline_points(r, width, height, foreground, p.border_px)
+    pts, own = outline_points(r, width, height, foreground, p.border_px, p.concave_px)
     s = focal_px / depth_m
     a_range = (
         p.radius_m[0] * s * (1.0 - p.radius_slack),
