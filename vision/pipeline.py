@@ -300,6 +300,8 @@ def centre_cut_bloom(
             if b == 0 and p.fit_below_solidity > 0 and solidity(r) < p.fit_below_solidity:
                 b = 1e-9  # fitted like a cut one, never counted as cut beyond the limit
             views.append((b / (2.0 * np.sqrt(r.area / np.pi)), c, r, b, float(z), uv))
+    if all(v[3] == 0 for v in views):
+        return True, None  # no view touches the border: nothing to fit
     # the views least cut by the border first: the likeliest well-conditioned fit
     views.sort(key=lambda v: (v[0], v[1]))
     for _, c, r, on_border, z, uv in views:
