@@ -822,14 +822,16 @@ def edge_pixel(
     n = np.array([-e[1], e[0]])
     q0 = p0 + e * float((rb.centroid - p0) @ e)
     # the lines and their sampling cover both regions' boxes (in line coordinates)
-    s_lo = t_lo = np.inf
-    s_hi = t_hi = -np.inf
-    for r, base_pt in ((ra, ra.centroid), (rb, q0)):
-        x0, y0, x1, y1 = r.bbox
-        corners = np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]], float) - 0.5 - base_pt
-        cs, ct = corners @ e, corners @ n
-        s_lo, s_hi = min(s_lo, float(cs.min())), max(s_hi, float(cs.max()))
-        t_lo, t_hi = min(t_lo, float(ct.min())), max(t_hi, float(ct.max()))
+    (ax0, ay0, ax1, ay1), (bx0, by0, bx1, by1) = ra.bbox, rb.bbox
+    corners = np.array(
+        [[ax0, ay0], [ax1, ay0], [ax0, ay1], [ax1, ay1],
+         [bx0, by0], [bx1, by0], [bx0, by1], [bx1, by1]], float,
+    ) - 0.5  # fmt: skip
+    corners[:4] -= ra.centroid
+    corners[4:] -= q0
+    cs, ct = corners @ e, corners @ n
+    s_lo, s_hi = float(cs.min()), float(cs.max())
+    t_lo, t_hi = float(ct.min()), float(ct.max())
     s = np.arange(np.floor(s_lo) - 3.0, np.ceil(s_hi) + 3.0 + 1e-9, p.step_px)
     t = np.arange(np.ceil(t_lo), np.floor(t_hi) + 1.0)
     if len(t) == 0:
@@ -842,25 +844,23 @@ def edge_pixel(
         soft = _soft_mask(r, pad, p.blur_px)
         origin = np.array(r.bbox[:2], float) - pad
         lo, hi = _line_ends(soft, origin, base, e, s)
-        good = []
-        for x in (lo, hi):
-            fin = np.isfinite(x)
-            xf = np.where(fin, x, 1e6)
-            pts = base + np.where(fin, x, 0.0)[:, None] * e[None]
-            inside = (
-                (pts[:, 0] >= p.border_px)
-                & (pts[:, 0] <= cam.width - 1 - p.border_px)
-                & (pts[:, 1] >= p.border_px)
-                & (pts[:, 1] <= cam.height - 1 - p.border_px)
-            )
-            # change to the neighbouring lines (both sides): small where the end is steep
-            d = np.abs(np.diff(xf))
-            slope = (
-                np.maximum(np.concatenate((d, d[-1:])), np.concatenate((d[:1], d)))
-                if len(d)
-                else xf
-            )
-            good.append(fin & inside & (slope < p.max_slope))
+        x = np.stack((lo, hi))  # (2, T): near-side and far-side ends
+        fin = np.isfinite(x)
+        xf = np.where(fin, x, 1e6)
+        pts = base[None] + np.where(fin, x, 0.0)[..., None] * e
+        inside = (
+            (pts[..., 0] >= p.border_px)
+            & (pts[..., 0] <= cam.width - 1 - p.border_px)
+            & (pts[..., 1] >= p.border_px)
+            & (pts[..., 1] <= cam.height - 1 - p.border_px)
+        )
+        # change to the neighbouring lines (both sides): small where the end is steep
+        if x.shape[1] > 1:
+            d = np.abs(np.diff(xf, axis=1))
+            slope = np.maximum(np.concatenate((d, d[:, -1:]), 1), np.concatenate((d[:, :1], d), 1))
+        else:
+            slope = xf
+        good = fin & inside & (slope < p.max_slope)
         ends.append((lo, hi, good))
     (lo_a, hi_a, g_a), (lo_b, hi_b, g_b) = ends
     for xa, xb, ga, gb in ((lo_a, lo_b, g_a[0], g_b[0]), (hi_a, hi_b, g_a[1], g_b[1])):
