@@ -8,15 +8,17 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
+import cv2
 import numpy as np
 
 from vision.camera import FloatArray, Rig
 from vision.errors import VisionError
-from vision.match import Match, get_matcher, refine_match
-from vision.segment import SEGMENTERS, Segmentation, U8Array
+from vision.match import AlignParams, Match, get_matcher, refine_match
+from vision.segment import SEGMENTERS, Region, Segmentation, U8Array
+from vision.shape import BloomFit, BloomFitParams, fit_bloom
 from vision.triangulate import triangulate
 
 # The default matching method per crop, for a stereo pair and for three or more cameras: the
@@ -78,6 +80,34 @@ class PipelineParams:
         align: Refine matched pixels by silhouette alignment along the epipolar line.
         min_agreement: With `align`, reject matches whose silhouettes correlate less than this
             after alignment (a bloom hidden differently in two views gives an unreliable depth).
+        edges: With `align`, take the disparity from the silhouette ends line by line
+            (`vision.match.edge_pixel`; an occluder's end moves with the occluder). None: the
+            crop's default (`CROP_CHECKS`: on for roses).
+        max_size_m: Reject targets whose region, in some matched camera, is larger than this at
+            the target's depth (square root of its area, back-projected) [m]: one bloom seen
+            from the side covers about 2r x 1.1r, i.e. sqrt(area) ~ 1.3 r (<= 47 mm for the
+            largest default bloom, r = 36 mm); a larger region is several blooms merged, and
+            its centre lies on none of them. None: the crop's default (`CROP_CHECKS`).
+        max_border_frac: Reject targets whose region, in some matched camera, runs along the
+            image border for more than this fraction of its diameter (2 sqrt(area / pi)): the
+            bloom's centre lies beyond the visible part, and no camera sees its outline there.
+            None: the crop's default (`CROP_CHECKS`).
+        fit_cut: Re-centre targets whose region touches the image border in some matched
+            camera: an ellipse fitted to the region's own outline (not the border, not a
+            touching region), its semi-major axis bounded by the bloom radius prior at the
+            triangulated depth (`vision.shape.fit_bloom`), gives that camera's centre; the
+            target is the mean of the cameras' centres back-projected at their depths. A
+            target whose fit is ill-conditioned keeps its centroid, or is dropped when its
+            region runs along the border for more than `max_border_frac`. None: the crop's
+            default (`CROP_CHECKS`: on for roses).
+        bloom_fit: The ellipse fit's parameters (radius prior, conditioning thresholds).
+        max_fits: With `fit_cut`, stop after this many cameras' well-conditioned fits: their
+            mean is the centre (measured on rose_default 0-15: 2 instead of 1 gives the same
+            recall and precision, 0.02-0.04 mm less error, for twice the fitting time).
+        fit_below_solidity: With `fit_cut`, also fit regions inside the image whose area is
+            less than this fraction of their convex hull's (a bloom cut by an occluder). Off
+            (0): at 0.95, rose_default 0-7 / 8-15 mean error 4.74 -> 4.60 / 4.98 -> 4.79 mm,
+            same recall and precision, +8 ms per pair (a fit for most targets).
     """
 
     max_reprojection_px: float = 4.0
@@ -85,6 +115,22 @@ class PipelineParams:
     far_m: float = 2.0
     align: bool = True
     min_agreement: float = 0.8
+    edges: bool | None = None
+    max_size_m: float | None = None
+    max_border_frac: float | None = None
+    fit_cut: bool | None = None
+    bloom_fit: BloomFitParams = field(default_factory=BloomFitParams)
+    max_fits: int = 1
+    fit_below_solidity: float = 0.0
+
+
+# Per crop, the defaults of PipelineParams.edges / max_size_m / max_border_frac / fit_cut
+# (measured on the rendered rose scenes, docs/vision.md; litchi keeps the behaviour it was
+# measured with).
+CROP_CHECKS: Mapping[str, tuple[bool, float, float, bool]] = {
+    "rose": (True, 0.05, 1.0, True),
+    "litchi": (False, np.inf, np.inf, False),
+}
 
 
 @dataclass(frozen=True)
@@ -133,6 +179,18 @@ def run_pipeline(
     """
     p = params or PipelineParams()
     m = resolve_method(crop, method, len(rig))
+    edges, max_size, max_border, fit_cut = CROP_CHECKS[crop]
+    p = replace(
+        p,
+        edges=edges if p.edges is None else p.edges,
+        max_size_m=max_size if p.max_size_m is None else p.max_size_m,
+        max_border_frac=max_border if p.max_border_frac is None else p.max_border_frac,
+        fit_cut=fit_cut if p.fit_cut is None else p.fit_cut,
+    )
+    # with the cut-bloom fit, the border check applies only to targets the fit cannot centre
+    p_check = replace(p, max_border_frac=np.inf) if p.fit_cut else p
+    # with the ends giving the disparity, the alignment only measures the agreement: coarser
+    align = AlignParams(edges=True, step_px=0.5) if p.edges else AlignParams(edges=False)
     if len(rig) < 2:
         raise VisionError("localize needs a rig of at least two cameras")
     rig.check_images(images)
@@ -142,7 +200,7 @@ def run_pipeline(
     t1 = time.perf_counter()
     matches = tuple(get_matcher(m)(rig, segs, images))
     if p.align:
-        matches = tuple(refine_match(rig, segs, mt) for mt in matches)
+        matches = tuple(refine_match(rig, segs, mt, align) for mt in matches)
     t2 = time.perf_counter()
     targets = []
     for mt in matches:
@@ -155,7 +213,17 @@ def run_pipeline(
         depths = np.array([c.depth(tri.position[None])[0] for c in cams])
         if np.any(depths < p.near_m) or np.any(depths > p.far_m):
             continue
-        targets.append(Target(tri.position, mt.cameras, mt.pixels, tri.rms_px))
+        if not plausible_match(segs, rig, mt, depths, p_check):
+            continue
+        pos, pix = tri.position, mt.pixels
+        if p.fit_cut:
+            keep, fitted = centre_cut_bloom(segs, rig, mt, depths, p)
+            if not keep:
+                continue
+            if fitted is not None:
+                pos = fitted
+                pix = np.vstack([c.project(pos[None])[0] for c in cams])
+        targets.append(Target(pos, mt.cameras, pix, tri.rms_px))
     t3 = time.perf_counter()
     timing = {
         "segment": (t1 - t0) * 1e3,
@@ -164,6 +232,103 @@ def run_pipeline(
         "total": (t3 - t0) * 1e3,
     }
     return Localization(tuple(targets), segs, matches, timing, m)
+
+
+def border_pixels(r: Region, width: int, height: int) -> int:
+    """Pixels of a region's mask on the image's outermost rows and columns."""
+    x0, y0, x1, y1 = r.bbox
+    n = 0
+    if x0 == 0:
+        n += int(r.mask[:, 0].sum())
+    if x1 == width:
+        n += int(r.mask[:, -1].sum())
+    if y0 == 0:
+        n += int(r.mask[0, :].sum())
+    if y1 == height:
+        n += int(r.mask[-1, :].sum())
+    return n
+
+
+def plausible_match(
+    segs: Sequence[Segmentation], rig: Rig, mt: Match, depths: FloatArray, p: PipelineParams
+) -> bool:
+    """Size-at-depth and image-border checks of a triangulated match (see PipelineParams)."""
+    for c, k, z in zip(mt.cameras, mt.regions, depths, strict=True):
+        if k < 0:
+            continue
+        r = segs[c].regions[k]
+        cam = rig[c]
+        if p.max_size_m is not None and np.sqrt(r.area) * z / cam.K[0, 0] > p.max_size_m:
+            return False
+        diameter = 2.0 * np.sqrt(r.area / np.pi)
+        limit = np.inf if p.max_border_frac is None else p.max_border_frac * diameter
+        if border_pixels(r, cam.width, cam.height) > limit:
+            return False
+    return True
+
+
+def solidity(r: Region) -> float:
+    """Area over convex-hull area of a region (the hull grown by half a pixel all round)."""
+    c, _ = cv2.findContours(r.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    hull = cv2.convexHull(max(c, key=len))
+    return float(r.area / max(1.0, cv2.contourArea(hull) + 0.5 * cv2.arcLength(hull, True)))
+
+
+def centre_cut_bloom(
+    segs: Sequence[Segmentation], rig: Rig, mt: Match, depths: FloatArray, p: PipelineParams
+) -> tuple[bool, FloatArray | None]:
+    """Whether to keep a target, and its position when its region touches the image border.
+
+    Per camera, the centre is the fitted bloom ellipse's (`vision.shape.fit_bloom`) when the
+    region touches the border and the fit is well-conditioned (at most `max_fits` cameras
+    are fitted; further cut cameras are skipped), else the region's centroid; the position is
+    the mean of these centres back-projected at the cameras' depths (of the fitted ones only
+    when a camera's region runs along the border beyond the limit without a fit). Returns
+    (True, None) when no fit was used (keep the triangulated position), and (False, None) when
+    a region that runs along the border for more than `max_border_frac` of its diameter has no
+    well-conditioned fit (its centre lies beyond the image, unknown).
+    """
+    centres: list[FloatArray] = []
+    fitted: list[FloatArray] = []
+    failed = False
+    prev: tuple[BloomFit, FloatArray] | None = None  # a fit, and its offset to the match pixel
+    views = []
+    for c, k, z, uv in zip(mt.cameras, mt.regions, depths, mt.pixels, strict=True):
+        if k >= 0:
+            r = segs[c].regions[k]
+            b = float(border_pixels(r, rig[c].width, rig[c].height))
+            if b == 0 and p.fit_below_solidity > 0 and solidity(r) < p.fit_below_solidity:
+                b = 1e-9  # fitted like a cut one, never counted as cut beyond the limit
+            views.append((b / (2.0 * np.sqrt(r.area / np.pi)), c, r, b, float(z), uv))
+    if all(v[3] == 0 for v in views):
+        return True, None  # no view touches the border: nothing to fit
+    # the views least cut by the border first: the likeliest well-conditioned fit
+    views.sort(key=lambda v: (v[0], v[1]))
+    for _, c, r, on_border, z, uv in views:
+        cam = rig[c]
+        centre = r.centroid
+        if on_border > 0:
+            if len(fitted) >= p.max_fits:
+                continue  # enough cameras' fits give the centre
+            # another camera's fit, moved by the match's correspondence, starts this one
+            start = None if prev is None else (prev[0], uv + prev[1])
+            fit = fit_bloom(
+                r, cam.width, cam.height, float(cam.K[0, 0]), float(z), segs[c].foreground,
+                p.bloom_fit, start,
+            )  # fmt: skip
+            if fit is not None and fit.ok:
+                fitted.append(cam.back_project_depth(fit.centre[None], z)[0])
+                prev = (fit, fit.centre - uv)
+                continue
+            diameter = 2.0 * np.sqrt(r.area / np.pi)
+            limit = np.inf if p.max_border_frac is None else p.max_border_frac * diameter
+            failed |= on_border > limit
+        centres.append(cam.back_project_depth(centre[None], z)[0])
+    if fitted:
+        # the cameras whose fit determined the centre; the others' centroids when they are not
+        # cut by the border beyond the limit
+        return True, np.asarray(np.mean(fitted if failed else fitted + centres, axis=0))
+    return (False, None) if failed else (True, None)
 
 
 def localize(
