@@ -112,8 +112,12 @@ def bench_scenes(
     align: bool = True,
     params: PipelineParams | None = None,
     cameras: list[int] | None = None,
+    level: str = "unit",
 ) -> dict[str, dict[str, float]]:
-    """Aggregate figures per (scene group, method); `cameras` keeps a subset of the rig."""
+    """Aggregate figures per (scene group, method); `cameras` keeps a subset of the rig.
+
+    `level="fruit"` scores litchi scenes per fruit instead of per cluster (see `units`).
+    """
     rows: dict[str, dict[str, float]] = {}
     for d in dirs:
         rig, images, truth, crop = load_scene(d)
@@ -123,7 +127,7 @@ def bench_scenes(
             # 'seen' is judged on the kept cameras only
             for b in truth:
                 b["visible"] = [b["visible"][c] for c in cameras]
-        pos, seen = units(truth, crop)
+        pos, seen = units(truth, crop, level)
         group = d.parent.name
         for m in methods:
             pp = params or PipelineParams()
@@ -131,6 +135,8 @@ def bench_scenes(
             tp = np.array([t.position for t in loc.targets]).reshape(-1, 3)
             s = score(tp, pos, seen)
             key = f"{group} [{len(rig)} cams] {m}{'' if align else ' (no align)'}"
+            if level == "fruit" and crop == "litchi":
+                key += " per fruit"
             # depth error along camera 0's axis of each found unit's nearest target [mm]
             for p in pos:
                 if len(tp) == 0:
@@ -239,6 +245,12 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--methods", default="epipolar,ncc,multi")
     s.add_argument("--no-align", action="store_true", help="centroids, no silhouette alignment")
     s.add_argument("--cameras", default=None, help="comma-separated subset of rig cameras")
+    s.add_argument(
+        "--level",
+        choices=("unit", "fruit"),
+        default="unit",
+        help="litchi: score clusters (unit) or single fruit",
+    )
     r = sub.add_parser("realdata")
     r.add_argument(
         "--root",
@@ -251,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.what == "scenes":
         cams = [int(c) for c in a.cameras.split(",")] if a.cameras else None
-        print_scene_rows(bench_scenes(a.dirs, a.methods.split(","), not a.no_align, None, cams))
+        rows = bench_scenes(a.dirs, a.methods.split(","), not a.no_align, None, cams, a.level)
+        print_scene_rows(rows)
     elif a.what == "realdata":
         bench_realdata(a.root)
     else:

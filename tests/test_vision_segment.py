@@ -11,10 +11,12 @@ import pytest
 
 from vision.errors import VisionError
 from vision.segment import (
+    LitchiParams,
     normalize_illumination,
     rose_mask,
     segment,
     segment_litchi,
+    segment_litchi_views,
     segment_rose,
 )
 from vision.synthetic import line_rig, make_scene, render
@@ -47,17 +49,13 @@ def real_scores() -> tuple[float, float]:
 
 
 def test_red_fruit_recall_on_real_photos(real_scores: tuple[float, float]) -> None:
-    # issue 3 target: >= 90 % of the red boxes hold a region centroid (measured 90.5 %)
+    # issue 3 target: >= 90 % of the red boxes hold a region centroid (measured 91.2 %)
     assert real_scores[0] >= 0.90
 
 
-def test_red_fruit_precision_floor_on_real_photos(real_scores: tuple[float, float]) -> None:
-    # measured 84.9 %; a plain HSV threshold reaches 82 % (issue 3)
-    assert real_scores[1] >= 0.84
-
-
-@pytest.mark.xfail(strict=True, reason="target not met: precision measured 84.9 % (docs/vision.md)")
 def test_red_fruit_precision_target_on_real_photos(real_scores: tuple[float, float]) -> None:
+    # issue 3 target: >= 90 % of the regions lie in a fruit box (measured 90.3 %; 84.9 % before
+    # the disc split and the darkness test; a plain HSV threshold reaches 70 %)
     assert real_scores[1] >= 0.90
 
 
@@ -92,6 +90,54 @@ def test_rose_splits_touching_blooms() -> None:
     noisy = img.copy()
     noisy[10, 10] = (180, 80, 230)
     assert rose_mask(noisy)[10, 10] == 0
+
+
+@pytest.mark.parametrize("sep", [1.0, 1.2])
+def test_litchi_splits_overlapping_fruit(sep: float) -> None:
+    # two red discs of radius 24 px whose centres are only 1.0 / 1.2 radii apart: the neck is
+    # too shallow for the erosion split, the disc cover separates them
+    img = np.full((240, 320, 3), (40, 110, 40), np.uint8)
+    centres = [(130, 120), (130 + round(sep * 24), 120)]
+    for c in centres:
+        cv2.circle(img, c, 24, (40, 40, 200), -1)
+    cv2.circle(img, (250, 60), 20, (40, 40, 200), -1)  # a lone fruit stays whole
+    eroded = segment_litchi(img, LitchiParams(split_by_discs=False, hough=False))
+    assert len(eroded.regions) == 2
+    seg = segment_litchi(img, LitchiParams(hough=False))
+    assert len(seg.regions) == 3
+    c = seg.centroids
+    # a part's centroid moves away from the overlap (~3 px here); within 0.2 radii
+    for cx, cy in [*centres, (250, 60)]:
+        assert np.linalg.norm(c - (cx, cy), axis=1).min() < 0.2 * 24
+
+
+def test_litchi_views_share_one_colour_model() -> None:
+    rng = np.random.default_rng(5)
+    scene = make_scene(rng, "litchi", n_blooms=8, n_leaves=20, lighting="day", min_separation=1.6)
+    cams = line_rig(2)
+    views = [render(scene, cam, rng).image for cam in cams]
+    segs = segment_litchi_views(views)
+    assert len(segs) == 2 and all(len(s.regions) >= 4 for s in segs)
+    # the same image twice: the same regions in both (one colour model, deterministic)
+    a, b = segment_litchi_views([views[0], views[0]])
+    assert np.array_equal(a.centroids, b.centroids)
+    # the working resolution is half the image's; regions come back at full resolution
+    for r in segs[0].regions:
+        x0, y0, x1, y1 = r.bbox
+        assert r.mask.shape == (y1 - y0, x1 - x0) and int(r.mask.sum()) == r.area
+        assert 0 <= x0 < x1 <= views[0].shape[1] and 0 <= y0 < y1 <= views[0].shape[0]
+
+
+def test_litchi_drops_dark_red_specks() -> None:
+    # a bright red fruit and a dim red speck that the illumination normalisation lifts
+    img = np.full((240, 320, 3), (30, 90, 30), np.uint8)
+    img[:, 200:] = (4, 6, 4)  # a dark background on the right
+    cv2.circle(img, (90, 120), 24, (40, 40, 200), -1)
+    cv2.circle(img, (260, 120), 10, (5, 5, 22), -1)  # red, but 9x darker
+    kept = segment_litchi(img, LitchiParams(hough=False))
+    assert len(kept.regions) == 1 and abs(kept.regions[0].centroid[0] - 90) < 2
+    both = segment_litchi(img, LitchiParams(hough=False, min_rel_brightness=0.0))
+    assert len(both.regions) == 2
 
 
 def test_illumination_normalisation_evens_brightness() -> None:

@@ -16,7 +16,7 @@ import numpy as np
 from vision.camera import FloatArray, Rig
 from vision.errors import VisionError
 from vision.match import Match, get_matcher, refine_match
-from vision.segment import SEGMENTERS, Segmentation, U8Array
+from vision.segment import SEGMENTERS, Segmentation, U8Array, segment_litchi_views
 from vision.triangulate import triangulate
 
 # The default matching method per crop, for a stereo pair and for three or more cameras: the
@@ -66,6 +66,14 @@ class Target:
         }
 
 
+# Silhouette agreement needed to keep a match, per crop. Litchi clusters are alike discs on the
+# same epipolar lines, and once touching fruit are split most false litchi targets are
+# cross-matches 25-90 mm off in depth whose silhouettes agree less: on litchi_default seeds
+# 0-7, 0.8 -> 0.9 took precision from 89 % to 98 % for 98 % -> 91 % of the clusters
+# (docs/vision.md).
+MIN_AGREEMENT: Mapping[str, float] = {"rose": 0.8, "litchi": 0.9}
+
+
 @dataclass(frozen=True)
 class PipelineParams:
     """Post-triangulation checks.
@@ -77,14 +85,15 @@ class PipelineParams:
             works at 0.5..1.25 m).
         align: Refine matched pixels by silhouette alignment along the epipolar line.
         min_agreement: With `align`, reject matches whose silhouettes correlate less than this
-            after alignment (a bloom hidden differently in two views gives an unreliable depth).
+            after alignment (a bloom hidden differently in two views gives an unreliable depth);
+            None takes the crop's measured default (`MIN_AGREEMENT`).
     """
 
     max_reprojection_px: float = 4.0
     near_m: float = 0.2
     far_m: float = 2.0
     align: bool = True
-    min_agreement: float = 0.8
+    min_agreement: float | None = None
 
 
 @dataclass(frozen=True)
@@ -137,16 +146,20 @@ def run_pipeline(
         raise VisionError("localize needs a rig of at least two cameras")
     rig.check_images(images)
     t0 = time.perf_counter()
-    seg_fn = SEGMENTERS[crop]
-    segs = tuple(seg_fn(img) for img in images)
+    if crop == "litchi":  # one colour model for all the views
+        segs = segment_litchi_views(images)
+    else:
+        seg_fn = SEGMENTERS[crop]
+        segs = tuple(seg_fn(img) for img in images)
     t1 = time.perf_counter()
     matches = tuple(get_matcher(m)(rig, segs, images))
     if p.align:
         matches = tuple(refine_match(rig, segs, mt) for mt in matches)
     t2 = time.perf_counter()
+    min_agreement = MIN_AGREEMENT[crop] if p.min_agreement is None else p.min_agreement
     targets = []
     for mt in matches:
-        if p.align and mt.agreement < p.min_agreement:
+        if p.align and mt.agreement < min_agreement:
             continue
         cams = [rig[c] for c in mt.cameras]
         tri = triangulate(cams, mt.pixels)

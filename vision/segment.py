@@ -17,7 +17,7 @@ pixel. Thresholds are parameters (frozen dataclasses with defaults).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -126,16 +126,38 @@ class LitchiParams:
 
     Attributes:
         wavelet: PyWavelets wavelet name for the illumination estimate.
-        wavelet_level: Decomposition level (the approximation at this level is the illumination).
+        wavelet_level: Decomposition level at the image's resolution (the approximation at this
+            level is the illumination; one level less per halving of the working resolution).
+        work_min_px: The image is area-downscaled by the largest integer factor (at most
+            `work_max_factor`) that keeps its shorter side >= this, for colour clustering and
+            morphology (0: full resolution); splitting and centres use the full resolution.
+        work_max_factor: At most this downscale (real photos: 1/2 kept 87 % of the regions
+            inside a fruit box, 1/4 only 84.5 %: calyx gaps and specks blur together).
         k: K-means clusters (fruit, leaf, branch, background and spares).
-        kmeans_stride: Pixel subsampling stride for fitting the clusters.
-        kmeans_iterations: Lloyd iterations.
+        kmeans_samples: About this many pixels (a regular subsample) fit the clusters; every
+            pixel is then classified through a look-up table over quantised Lab.
+        kmeans_iterations: Lloyd iterations (at most; stops when the labels settle).
+        seed_reddest: Always seed one centre with the reddest samples, so that fruit get a
+            cluster of their own instead of sharing one with brown soil or bark (without it,
+            one of 16 rendered litchi views lost its fruit cluster that way). Without it the
+            reddest samples seed a centre only when no cluster qualifies as fruit.
         fruit_hue_lo_deg: Lab hue angle atan2(b*, a*) window of a fruit cluster [deg]...
         fruit_hue_hi_deg: ... (red ~ 20-40, orange ~ 50-60, magenta < 0).
         fruit_chroma_min: Minimum Lab chroma of a fruit cluster centre and of fruit pixels.
         open_px: Opening kernel size [px].
         close_frac: Closing disk diameter as a fraction of min(H, W): bridges the gaps that a
             calyx or a thin stem cuts through one fruit (the split step re-separates fruit).
+        split_by_discs: Split touching fruit by a greedy cover with inscribed discs
+            (`_split_discs`) instead of by repeated erosion (`split`).
+        disc_split_area: A component is split only when larger than this many times the area
+            of its largest inscribed disc.
+        disc_min_r: A disc centre's inscribed radius must be >= this fraction of the largest.
+        disc_min_sep: Accepted disc centres lie at least this many (larger) radii apart.
+        disc_min_new: A disc is accepted when this fraction of it is mask not yet covered.
+        disc_max_parts: At most this many discs per component.
+        min_rel_brightness: Drop regions whose mean raw brightness max(B, G, R) is below this
+            fraction of the median over the image's fruit pixels (0 keeps all).
+        hough: Refine region centres by Hough circles.
         circle_min_cover: Fraction of a Hough circle that must be fruit to accept it.
         circle_min_support: Fraction of a region's pixels a circle must explain to replace the
             region centroid by the circle centre.
@@ -144,14 +166,25 @@ class LitchiParams:
 
     wavelet: str = "haar"
     wavelet_level: int = 4
+    work_min_px: int = 240
+    work_max_factor: int = 2
     k: int = 6
-    kmeans_stride: int = 8
+    kmeans_samples: int = 2048
     kmeans_iterations: int = 12
+    seed_reddest: bool = True
     fruit_hue_lo_deg: float = 5.0
     fruit_hue_hi_deg: float = 62.0
     fruit_chroma_min: float = 28.0
     open_px: int = 5
     close_frac: float = 0.0
+    split_by_discs: bool = True
+    disc_split_area: float = 1.3
+    disc_min_r: float = 0.5
+    disc_min_sep: float = 0.6
+    disc_min_new: float = 0.5
+    disc_max_parts: int = 12
+    min_rel_brightness: float = 0.4
+    hough: bool = True
     circle_min_cover: float = 0.8
     circle_min_support: float = 0.5
     split: SplitParams = field(
@@ -308,17 +341,10 @@ def segment_rose(image: U8Array, params: RoseParams | None = None) -> Segmentati
 
 
 # ---- litchi -------------------------------------------------------------------------------
-def normalize_illumination(image: U8Array, wavelet: str = "haar", level: int = 4) -> U8Array:
-    """Wavelet illumination normalisation: divide by the low-frequency luminance.
-
-    The approximation coefficients at `level` of the log-luminance are the (smooth) illumination;
-    dividing it out leaves reflectance, so shadowed and sunlit fruit get similar brightness. For
-    speed the first two levels are an area downscale by 4 (the Haar approximation is a block
-    mean), the rest a PyWavelets decomposition; the approximation is upsampled bilinearly.
-    """
-    img = _check_image(image)
-    H, W = img.shape[:2]
-    lum = cv2.max(cv2.max(img[:, :, 0], img[:, :, 1]), img[:, :, 2])
+def _illumination_gain(image: U8Array, wavelet: str, level: int) -> npt.NDArray[np.float32]:
+    """Per-pixel gain (H, W) that brings the low-frequency luminance to ~160 grey levels."""
+    H, W = image.shape[:2]
+    lum = cv2.max(cv2.max(image[:, :, 0], image[:, :, 1]), image[:, :, 2])
     pre = 4 if min(H, W) >= 64 else 1
     small = cv2.resize(lum, (max(1, W // pre), max(1, H // pre)), interpolation=cv2.INTER_AREA)
     log = np.log1p(small.astype(np.float32))
@@ -327,64 +353,66 @@ def normalize_illumination(image: U8Array, wavelet: str = "haar", level: int = 4
     lev = max(0, min(rest, max_level))
     # orthonormal 2D approximation coefficients carry a gain of 2 per level
     approx = pywt.wavedec2(log, wavelet, level=lev)[0] / (2.0**lev) if lev > 0 else log
-    illum = cv2.resize(approx.astype(np.float32), (W, H), interpolation=cv2.INTER_LINEAR)
-    gain = np.exp(np.float32(np.log1p(160.0)) - illum)  # local illumination -> ~160 grey levels
-    gain = np.clip(gain, 0.5, 6.0)
-    out = img.astype(np.float32) * gain[:, :, None]
-    return np.asarray(np.clip(out, 0, 255), dtype=np.uint8)
+    gain = np.exp(np.float32(np.log1p(160.0)) - approx.astype(np.float32))
+    gain = np.clip(gain, 0.5, 6.0).astype(np.float32)
+    return np.asarray(cv2.resize(gain, (W, H), interpolation=cv2.INTER_LINEAR), np.float32)
+
+
+def normalize_illumination(image: U8Array, wavelet: str = "haar", level: int = 4) -> U8Array:
+    """Wavelet illumination normalisation: divide by the low-frequency luminance.
+
+    The approximation coefficients at `level` of the log-luminance are the (smooth) illumination;
+    dividing it out leaves reflectance, so shadowed and sunlit fruit get similar brightness. For
+    speed the first two levels are an area downscale by 4 (the Haar approximation is a block
+    mean), the rest a PyWavelets decomposition; the gain is computed on that small grid (it is
+    smooth) and upsampled bilinearly.
+    """
+    img = _check_image(image)
+    gain = _illumination_gain(img, wavelet, level)
+    out = cv2.multiply(img, cv2.merge([gain, gain, gain]), dtype=cv2.CV_8U)  # saturates
+    return np.asarray(out, dtype=np.uint8)
 
 
 def _kmeans(X: FloatArray, k: int, iterations: int, seeds: FloatArray | None = None) -> FloatArray:
-    """Deterministic Lloyd K-means (given seeds, then robust farthest points). (k, d) centres."""
-    n = X.shape[0]
+    """Deterministic Lloyd K-means (given seeds, then robust farthest points). (k, d) centres.
+
+    The seeding is ours; the Lloyd iterations are cv2.kmeans started from the seeds' labels
+    (no random restarts, so the result is deterministic).
+    """
+    X32 = np.ascontiguousarray(X, dtype=np.float32)
+    n = X32.shape[0]
     k = min(k, n)
-    centres = [X[int(np.argmin(np.linalg.norm(X - X.mean(0), axis=1)))]]
+    centres = [X32[int(np.argmin(np.sum((X32 - X32.mean(0)) ** 2, axis=1)))]]
     if seeds is not None:
-        centres.extend(np.atleast_2d(seeds)[: max(0, k - 1)])
-    d2 = np.min([np.sum((X - c) ** 2, axis=1) for c in centres], axis=0)
+        centres.extend(np.atleast_2d(seeds).astype(np.float32)[: max(0, k - 1)])
+    d2 = np.min([np.sum((X32 - c) ** 2, axis=1) for c in centres], axis=0)
+    j98 = int(0.98 * (n - 1))
     for _ in range(len(centres), k):
         # the farthest points are outliers (glare, noise): take the 98th percentile of distance
-        idx = int(np.argsort(d2)[int(0.98 * (n - 1))])
-        centres.append(X[idx])
-        d2 = np.minimum(d2, np.sum((X - X[idx]) ** 2, axis=1))
-    C = np.array(centres)
-    for _ in range(iterations):
-        lab = _nearest(X, C)
-        for j in range(k):
-            sel = lab == j
-            if sel.any():
-                C[j] = X[sel].mean(0)
-    return C
+        idx = int(np.argpartition(d2, j98)[j98])
+        centres.append(X32[idx])
+        d2 = np.minimum(d2, np.sum((X32 - X32[idx]) ** 2, axis=1))
+    C = np.array(centres, dtype=np.float32)
+    if iterations <= 0:
+        return C.astype(np.float64)
+    init = _nearest(X32, C).astype(np.int32).reshape(-1, 1)
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, iterations, 1e-3)
+    _, labels, out = cv2.kmeans(X32, k, init, crit, 1, cv2.KMEANS_USE_INITIAL_LABELS)
+    # a cluster that lost all its members keeps its seed
+    counts = np.bincount(np.asarray(labels).ravel(), minlength=k)
+    return np.where(counts[:, None] > 0, out, C).astype(np.float64)
 
 
 def _nearest(X: npt.NDArray[np.floating], C: npt.NDArray[np.floating]) -> npt.NDArray[np.intp]:
     """Index of the nearest centre for each row: argmin |x - c|^2 = argmin (|c|^2 - 2 x.c)."""
-    Cf = C.astype(X.dtype)
     cols = [np.ascontiguousarray(X[:, i]) for i in range(X.shape[1])]
-    score = np.empty((Cf.shape[0], X.shape[0]), X.dtype)
-    for j, c in enumerate(Cf):
-        acc = np.full(X.shape[0], (c * c).sum(), X.dtype)
+    score = np.empty((C.shape[0], X.shape[0]), X.dtype)
+    for j, c in enumerate(C.astype(X.dtype)):
+        acc = score[j]
+        acc.fill((c * c).sum())
         for i, col in enumerate(cols):
             acc -= (2.0 * c[i]) * col
-        score[j] = acc
     return np.asarray(np.argmin(score, axis=0))
-
-
-def _nearest_is(
-    X: npt.NDArray[np.float32], C: FloatArray, member: npt.NDArray[np.bool_]
-) -> npt.NDArray[np.bool_]:
-    """Whether each row's nearest centre is a member (running minima: fast on full images)."""
-    cols = [np.ascontiguousarray(X[:, i]) for i in range(X.shape[1])]
-    best = {
-        True: np.full(X.shape[0], np.inf, np.float32),
-        False: np.full(X.shape[0], np.inf, np.float32),
-    }
-    for c, is_member in zip(C.astype(np.float32), member, strict=True):
-        acc = np.full(X.shape[0], (c * c).sum(), np.float32)
-        for i, col in enumerate(cols):
-            acc -= (2.0 * c[i]) * col
-        np.minimum(best[bool(is_member)], acc, out=best[bool(is_member)])
-    return np.asarray(best[True] < best[False])
 
 
 def _fruit_clusters(C: FloatArray, p: LitchiParams) -> npt.NDArray[np.bool_]:
@@ -396,44 +424,250 @@ def _fruit_clusters(C: FloatArray, p: LitchiParams) -> npt.NDArray[np.bool_]:
     )
 
 
-def litchi_mask(image: U8Array, params: LitchiParams | None = None) -> U8Array:
-    """Binary mask (uint8 0/255) of red-fruit pixels: wavelet normalisation + K-means clusters."""
-    p = params or LitchiParams()
-    norm = normalize_illumination(image, p.wavelet, p.wavelet_level)
-    lab = cv2.cvtColor(norm, cv2.COLOR_BGR2Lab)
-    L, A, B = cv2.split(lab)
-    a = A.astype(np.float32) - 128.0  # 8-bit Lab has a*, b* offset by 128
-    b = B.astype(np.float32) - 128.0
-    # features: L (down-weighted), a*, b*
-    feat = np.stack([0.35 * L.astype(np.float32), a, b], axis=2).reshape(-1, 3)
-    s = max(1, p.kmeans_stride)
-    sample = np.stack(
-        [0.35 * L[::s, ::s].astype(np.float64), a[::s, ::s], b[::s, ::s]], axis=2
-    ).reshape(-1, 3)
-    C = _kmeans(sample, p.k, p.kmeans_iterations)
+# The per-pixel decision is a look-up table over quantised 8-bit Lab: L in 16 bins, a and b in
+# 64 bins each (4 units of a*, b*: well below the chroma and hue margins of the decision).
+_LUT_SHIFT = (4, 2, 2)
+_L_WEIGHT = 0.35  # K-means features: (0.35 L, a*, b*) (lightness down-weighted)
+
+
+def _lut_index(lab: U8Array) -> npt.NDArray[np.uint16]:
+    q = [(lab[:, :, i] >> s).astype(np.uint16) for i, s in enumerate(_LUT_SHIFT)]
+    return np.asarray((q[0] << 12) | (q[1] << 6) | q[2], np.uint16)
+
+
+def _fruit_lut(C: FloatArray, fruit: npt.NDArray[np.bool_], p: LitchiParams) -> U8Array:
+    """(65536,) uint8 0/255 over the quantised Lab bins (`_lut_index`).
+
+    A bin is fruit when its nearest K-means centre is a fruit cluster and the bin itself is red
+    enough (hue within 10 deg of the window, chroma >= 0.7 of the minimum). The squared distance
+    to a centre is separable in (L, a, b), so the table is a broadcast sum per centre.
+    """
+    lc = _L_WEIGHT * (np.arange(16, dtype=np.float32) * 16 + 7.5)
+    ac = np.arange(64, dtype=np.float32) * 4 + 1.5 - 128.0
+    hue = np.degrees(np.arctan2(ac[None, :], ac[:, None]))  # [a, b]
+    chroma = np.hypot(ac[:, None], ac[None, :])
+    red = (hue >= p.fruit_hue_lo_deg - 10) & (hue <= p.fruit_hue_hi_deg + 10)
+    red &= chroma >= 0.7 * p.fruit_chroma_min
+    ia, ib = np.nonzero(red)  # only the red (a, b) bins can be fruit
+    best = {b: np.full((16, ia.size), np.inf, np.float32) for b in (True, False)}
+    for c, is_fruit in zip(C.astype(np.float32), fruit, strict=True):
+        d2 = ((lc - c[0]) ** 2)[:, None] + ((ac[ia] - c[1]) ** 2 + (ac[ib] - c[2]) ** 2)[None, :]
+        np.minimum(best[bool(is_fruit)], d2, out=best[bool(is_fruit)])
+    lut = np.zeros((16, 64, 64), np.uint8)
+    lut[:, ia, ib] = np.where(best[True] < best[False], 255, 0).astype(np.uint8)
+    return lut.reshape(-1)
+
+
+def _reddest(sample: FloatArray, p: LitchiParams) -> FloatArray | None:
+    """(1, 3) mean of the reddest samples (99.5th percentile of chroma in the fruit hue window),
+    or None when fewer than 4 samples are red enough."""
+    sh = np.degrees(np.arctan2(sample[:, 2], sample[:, 1]))
+    ok = (sh >= p.fruit_hue_lo_deg) & (sh <= p.fruit_hue_hi_deg)
+    red = np.where(ok, np.hypot(sample[:, 1], sample[:, 2]), 0.0)
+    if np.count_nonzero(red >= p.fruit_chroma_min) < 4:
+        return None
+    cut = max(p.fruit_chroma_min, float(np.percentile(red[red > 0], 99.5)))
+    return np.asarray(sample[red >= min(cut, float(red.max()))].mean(axis=0, keepdims=True))
+
+
+def _work_factor(shape: tuple[int, ...], p: LitchiParams) -> int:
+    """Integer downscale factor of the working resolution (1 keeps the image as it is)."""
+    if p.work_min_px <= 0:
+        return 1
+    return max(1, min(p.work_max_factor, min(shape[0], shape[1]) // p.work_min_px))
+
+
+def _working_lab(image: U8Array, p: LitchiParams, f: int) -> tuple[U8Array, U8Array]:
+    """8-bit Lab of the illumination-normalised image at 1/f of its resolution, and the raw
+    (not normalised) brightness max(B, G, R) there."""
+    H, W = image.shape[:2]
+    small: U8Array = image
+    if f > 1:
+        small = np.asarray(cv2.resize(image, (W // f, H // f), interpolation=cv2.INTER_AREA))
+    level = max(0, p.wavelet_level - round(np.log2(f)))
+    norm = normalize_illumination(small, p.wavelet, level)
+    value = cv2.max(cv2.max(small[:, :, 0], small[:, :, 1]), small[:, :, 2])
+    return np.asarray(cv2.cvtColor(norm, cv2.COLOR_BGR2Lab), np.uint8), np.asarray(value)
+
+
+def _fruit_table(labs: Sequence[U8Array], p: LitchiParams) -> U8Array | None:
+    """The fruit look-up table (`_fruit_lut`) of K-means clusters fitted on samples pooled from
+    all the views (about `kmeans_samples` in all); None when no cluster is fruit."""
+    per_view = max(1, p.kmeans_samples // max(1, len(labs)))
+    subs = []
+    for lab in labs:
+        h, w = lab.shape[:2]
+        s = max(1, round(np.sqrt(h * w / per_view)))
+        subs.append(lab[::s, ::s].reshape(-1, 3))
+    sub = np.concatenate(subs).astype(np.float64)
+    sample = np.stack([_L_WEIGHT * sub[:, 0], sub[:, 1] - 128.0, sub[:, 2] - 128.0], axis=1)
+    seed = _reddest(sample, p) if p.seed_reddest else None
+    C = _kmeans(sample, p.k, p.kmeans_iterations, seed)
     fruit = _fruit_clusters(C, p)
-    if not fruit.any():
+    if not fruit.any() and seed is None:
         # A few fruit among many leaves can be absorbed by a larger cluster: seed one centre
-        # with the reddest samples (99.5th percentile of chroma in the fruit hue window).
-        sh = np.degrees(np.arctan2(sample[:, 2], sample[:, 1]))
-        ok = (sh >= p.fruit_hue_lo_deg) & (sh <= p.fruit_hue_hi_deg)
-        red = np.where(ok, np.hypot(sample[:, 1], sample[:, 2]), 0.0)
-        if np.count_nonzero(red >= p.fruit_chroma_min) >= 4:
-            cut = max(p.fruit_chroma_min, float(np.percentile(red[red > 0], 99.5)))
-            seed = sample[red >= min(cut, float(red.max()))].mean(axis=0, keepdims=True)
+        # with the reddest samples.
+        seed = _reddest(sample, p)
+        if seed is not None:
             C = _kmeans(sample, p.k, p.kmeans_iterations, seed)
             fruit = _fruit_clusters(C, p)
-    if not fruit.any():
-        return np.zeros(image.shape[:2], np.uint8)
-    mask = _nearest_is(feat, C, fruit).reshape(image.shape[:2])
-    # pixel-level check as well: a pixel of a fruit cluster must itself be red enough
-    mag, ang = cv2.cartToPolar(a, b, angleInDegrees=True)  # angle of (a*, b*) in 0..360
-    ang = np.where(ang > 180.0, ang - 360.0, ang)
-    mask &= (ang >= p.fruit_hue_lo_deg - 10) & (ang <= p.fruit_hue_hi_deg + 10)
-    mask &= mag >= 0.7 * p.fruit_chroma_min
-    out = _opening(mask.astype(np.uint8) * 255, p.open_px)
+    return _fruit_lut(C, fruit, p) if fruit.any() else None
+
+
+def _fruit_mask_at(image: U8Array, p: LitchiParams, f: int) -> U8Array:
+    """Fruit-pixel mask (uint8 0/255) at 1/f of the image's resolution (before morphology)."""
+    lab = _working_lab(image, p, f)[0]
+    lut = _fruit_table([lab], p)
+    if lut is None:
+        return np.zeros(lab.shape[:2], np.uint8)
+    return np.asarray(lut[_lut_index(lab)], np.uint8)
+
+
+def _morphology(mask: U8Array, p: LitchiParams, f: int) -> U8Array:
+    open_px = max(3, round(p.open_px / f) | 1) if p.open_px >= 3 else 0
+    out = _opening(mask, open_px) if open_px >= 3 else mask
     close = round(p.close_frac * min(out.shape)) | 1
     return _closing(out, close) if close >= 3 else out
+
+
+def litchi_mask(image: U8Array, params: LitchiParams | None = None) -> U8Array:
+    """Binary mask (uint8 0/255) of red-fruit pixels: wavelet normalisation + K-means clusters.
+
+    Computed at the working resolution (`LitchiParams.work_min_px`) and upsampled to the image.
+    """
+    p = params or LitchiParams()
+    img = _check_image(image)
+    f = _work_factor(img.shape, p)
+    mask = _morphology(_fruit_mask_at(img, p, f), p, f)
+    if f == 1:
+        return mask
+    H, W = img.shape[:2]
+    up = cv2.resize(mask, (mask.shape[1] * f, mask.shape[0] * f), interpolation=cv2.INTER_LINEAR)
+    full = np.zeros((H, W), np.uint8)
+    full[: up.shape[0], : up.shape[1]] = np.where(up >= 128, 255, 0).astype(np.uint8)
+    return full
+
+
+def _upscale_mask(
+    mask: U8Array, x0: int, y0: int, f: int, shape: tuple[int, int]
+) -> tuple[U8Array, int, int] | None:
+    """A 0/1 crop found at 1/f resolution with its top-left at (x0, y0) there, upsampled
+    bilinearly to full resolution: (0/1 crop cut to its bounding box, its x0, its y0)."""
+    m = np.pad(mask, 1)
+    size = (m.shape[1] * f, m.shape[0] * f)
+    big = cv2.resize(m * np.uint8(255), size, interpolation=cv2.INTER_LINEAR)
+    up: U8Array = np.asarray(np.where(big >= 128, 1, 0), np.uint8)
+    ox, oy = (x0 - 1) * f, (y0 - 1) * f  # full-res coordinate of up[0, 0]
+    cx0, cy0 = max(0, -ox), max(0, -oy)
+    cx1, cy1 = min(up.shape[1], shape[1] - ox), min(up.shape[0], shape[0] - oy)
+    up = up[cy0:cy1, cx0:cx1]
+    bx, by, bw, bh = cv2.boundingRect(up)
+    if bw == 0 or bh == 0:
+        return None
+    return up[by : by + bh, bx : bx + bw], ox + cx0 + bx, oy + cy0 + by
+
+
+def _region(mask: BoolArray, x0: int, y0: int) -> Region | None:
+    """The region of a bool crop whose top-left pixel is (x0, y0) (cut to its bounding box)."""
+    m = mask.astype(np.uint8)
+    bx, by, bw, bh = cv2.boundingRect(m)
+    if bw == 0 or bh == 0:
+        return None
+    m = m[by : by + bh, bx : bx + bw]
+    mo = cv2.moments(m, binaryImage=True)
+    x0, y0 = x0 + bx, y0 + by
+    return Region(
+        centroid=np.array([mo["m10"] / mo["m00"] + x0, mo["m01"] / mo["m00"] + y0]),
+        bbox=(x0, y0, x0 + bw, y0 + bh),
+        area=int(mo["m00"]),
+        mask=m > 0,
+        radius=float(np.sqrt(mo["m00"] / np.pi)),
+    )
+
+
+def _split_discs(mask: U8Array, p: LitchiParams) -> list[BoolArray]:
+    """Split one component (0/1 crop) into round fruit by a greedy cover with inscribed discs.
+
+    Touching fruit that overlap in view leave too shallow a neck for the erosion split (two
+    discs of radius r whose centres are d apart only separate by erosion for d >~ 1.4 r), so
+    the parts are found as discs instead: local maxima of the distance transform, largest
+    first, are accepted as fruit centres when they lie at least `disc_min_sep` radii from the
+    accepted ones and their inscribed disc adds at least `disc_min_new` of its area of mask
+    pixels not yet covered. Each pixel then joins the disc of least power distance
+    |x - c|^2 - r^2. A component no larger than `disc_split_area` single discs is kept whole.
+    """
+    padded = np.pad(mask, 1)
+    dist = np.asarray(cv2.distanceTransform(padded, cv2.DIST_L2, 5), np.float32)
+    r0 = float(dist.max())
+    area = int(mask.sum())
+    if r0 < 2.0 or area < p.disc_split_area * np.pi * r0 * r0:
+        return [mask > 0]
+    peak = (dist >= cv2.dilate(dist, np.ones((3, 3), np.uint8))) & (dist >= p.disc_min_r * r0)
+    ys, xs = np.nonzero(peak)
+    rs = dist[ys, xs]
+    order = np.argsort(-rs, kind="stable")
+    xs, ys, rs = xs[order].astype(np.float64), ys[order].astype(np.float64), rs[order]
+    inside = padded > 0
+    covered = np.zeros(padded.shape, bool)
+    centres: list[tuple[float, float, float]] = []
+    alive = np.ones(len(xs), bool)
+    for i in range(len(xs)):
+        if not alive[i]:
+            continue
+        cx, cy, cr = float(xs[i]), float(ys[i]), float(rs[i])
+        # the disc's window only
+        x0, x1 = max(0, int(cx - cr)), min(padded.shape[1], int(cx + cr) + 2)
+        y0, y1 = max(0, int(cy - cr)), min(padded.shape[0], int(cy + cr) + 2)
+        yy, xx = np.ogrid[y0:y1, x0:x1]
+        disc = (xx - cx) ** 2 + (yy - cy) ** 2 <= cr * cr
+        new = int((disc & inside[y0:y1, x0:x1] & ~covered[y0:y1, x0:x1]).sum())
+        if new < p.disc_min_new * max(1, int(disc.sum())):
+            continue
+        centres.append((cx, cy, cr))
+        covered[y0:y1, x0:x1] |= disc
+        # later candidates (smaller radii) too near this centre can no longer be accepted
+        alive &= np.hypot(xs - cx, ys - cy) >= p.disc_min_sep * np.maximum(rs, cr)
+        if len(centres) >= p.disc_max_parts:
+            break
+    if len(centres) <= 1:
+        return [mask > 0]
+    yy, xx = np.ogrid[1 : padded.shape[0] - 1, 1 : padded.shape[1] - 1]
+    power = np.stack([(xx - cx) ** 2 + (yy - cy) ** 2 - cr * cr for cx, cy, cr in centres])
+    owner = np.argmin(power, axis=0)
+    inside = inside[1:-1, 1:-1]
+    parts = [(owner == k) & inside for k in range(len(centres))]
+    return [pm for pm in parts if pm.any()]
+
+
+def _litchi_regions(
+    small: U8Array, f: int, shape: tuple[int, int], p: LitchiParams
+) -> list[Region]:
+    """Regions of a mask found at 1/f resolution: its connected components, each upsampled to
+    full resolution and split there into touching fruit (the split needs the fruit's full
+    radius in pixels: at half resolution a litchi is ~8 px across its radius)."""
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(small, connectivity=8)
+    min_area = max(p.split.min_area_px, int(p.split.min_area_frac * shape[0] * shape[1]))
+    out: list[Region] = []
+    for j in range(1, n):
+        x, y, w, h, area = (int(v) for v in stats[j])
+        if area * f * f < min_area:
+            continue
+        crop = np.asarray(lab[y : y + h, x : x + w] == j, np.uint8)
+        up = (crop, x, y) if f == 1 else _upscale_mask(crop, x, y, f, shape)
+        if up is None:
+            continue
+        m, ux, uy = up
+        if int(m.sum()) < 2 * min_area:
+            parts = [m > 0]
+        elif p.split_by_discs:
+            parts = _split_discs(m, p)
+        else:
+            parts = _split_component(m, p.split)
+        for pm in parts:
+            r = _region(pm, ux, uy)
+            if r is not None and r.area >= min_area:
+                out.append(r)
+    return out
 
 
 def _hough_refine(p: LitchiParams) -> Callable[[Region], Region]:
@@ -486,16 +720,79 @@ def _hough_refine(p: LitchiParams) -> Callable[[Region], Region]:
     return refine
 
 
+def _drop_dark(
+    regions: list[Region], small: U8Array, value: U8Array, f: int, min_rel: float
+) -> list[Region]:
+    """Regions whose raw brightness is at least `min_rel` of the median over all fruit pixels.
+
+    The illumination normalisation lifts dark areas up to 6x; there noise and coloured stray
+    light (purple LEDs on leaves and hairs) pass for red. A fruit much darker than the fruit
+    of the same image typically are is dropped.
+    """
+    fg = small > 0
+    if not fg.any():
+        return regions
+    ref = float(np.median(value[fg]))
+    out = []
+    for r in regions:
+        ys, xs = np.nonzero(r.mask)
+        v = value[np.minimum((ys + r.bbox[1]) // f, value.shape[0] - 1),
+                  np.minimum((xs + r.bbox[0]) // f, value.shape[1] - 1)]  # fmt: skip
+        if float(v.mean()) >= min_rel * ref:
+            out.append(r)
+    return out
+
+
 def segment_litchi(image: U8Array, params: LitchiParams | None = None) -> Segmentation:
     """Litchi method: wavelet normalisation, K-means fruit cluster, split, Hough circle centres.
+
+    Colour clustering and morphology run at the working resolution (an area downscale,
+    `LitchiParams.work_min_px`); each connected component is then upsampled to the image and
+    split into round fruit, and its centres refined, there.
 
     Args:
         image: BGR uint8 image (H, W, 3).
         params: Parameters; defaults suit red fruit under daylight, low and coloured LED light.
     """
+    return segment_litchi_views([image], params)[0]
+
+
+def segment_litchi_views(
+    images: Sequence[U8Array], params: LitchiParams | None = None
+) -> tuple[Segmentation, ...]:
+    """`segment_litchi` of several views of one scene (a rig's cameras) with one colour model.
+
+    The K-means clusters are fitted once on samples pooled from all the views, so that every
+    camera draws the same fruit / not-fruit boundary in colour (the matcher compares the
+    silhouettes) and the clustering is paid once.
+    """
     p = params or LitchiParams()
-    mask = litchi_mask(image, p)
-    return Segmentation(regions_from_mask(mask, p.split, _hough_refine(p)), mask)
+    imgs = [_check_image(im) for im in images]
+    fs = [_work_factor(im.shape, p) for im in imgs]
+    works = [_working_lab(im, p, f) for im, f in zip(imgs, fs, strict=True)]
+    labs = [lab for lab, _ in works]
+    lut = _fruit_table(labs, p) if labs else None
+    refine = _hough_refine(p) if p.hough else None
+    out = []
+    for img, f, (lab, value) in zip(imgs, fs, works, strict=True):
+        raw = np.zeros(lab.shape[:2], np.uint8) if lut is None else lut[_lut_index(lab)]
+        small = _morphology(np.asarray(raw, np.uint8), p, f)
+        shape = (img.shape[0], img.shape[1])
+        regions = _litchi_regions(small, f, shape, p)
+        if p.min_rel_brightness > 0 and regions:
+            regions = _drop_dark(regions, small, value, f, p.min_rel_brightness)
+        if refine is not None:
+            regions = [refine(r) for r in regions]
+        regions.sort(key=lambda r: (float(r.centroid[1]), float(r.centroid[0])))
+        if f == 1:
+            fg = small
+        else:
+            fg = np.zeros(img.shape[:2], np.uint8)
+            for r in regions:
+                x0, y0, x1, y1 = r.bbox
+                fg[y0:y1, x0:x1][r.mask] = 255
+        out.append(Segmentation(tuple(regions), fg))
+    return tuple(out)
 
 
 SEGMENTERS: Mapping[str, Callable[[U8Array], Segmentation]] = {
