@@ -156,8 +156,13 @@ class LitchiParams:
         disc_min_new: A disc is accepted when this fraction of it is mask not yet covered.
         disc_max_parts: At most this many discs per component.
         min_rel_brightness: Drop regions whose mean raw brightness max(B, G, R) is below this
-            fraction of the median over the image's fruit pixels (0 keeps all).
-        hough: Refine region centres by Hough circles.
+            fraction of the median over the image's fruit pixels (0 keeps all; see
+            `_litchi_regions`).
+        centre: How a region's centre is estimated: "circle" (a circle fitted to its convex
+            hull, `_circle_refine`), "hough" (Hough circles, `_hough_refine`) or "centroid".
+        circle_min_excess: Hough circles are sought only for regions larger than this many
+            times the area of their inscribed disc (a whole round fruit is ~1.0-1.1: its
+            centroid is its centre already; partly hidden ones are larger).
         circle_min_cover: Fraction of a Hough circle that must be fruit to accept it.
         circle_min_support: Fraction of a region's pixels a circle must explain to replace the
             region centroid by the circle centre.
@@ -184,7 +189,8 @@ class LitchiParams:
     disc_min_new: float = 0.5
     disc_max_parts: int = 12
     min_rel_brightness: float = 0.4
-    hough: bool = True
+    centre: str = "circle"
+    circle_min_excess: float = 0.0
     circle_min_cover: float = 0.8
     circle_min_support: float = 0.5
     split: SplitParams = field(
@@ -551,12 +557,12 @@ def litchi_mask(image: U8Array, params: LitchiParams | None = None) -> U8Array:
 def _upscale_mask(
     mask: U8Array, x0: int, y0: int, f: int, shape: tuple[int, int]
 ) -> tuple[U8Array, int, int] | None:
-    """A 0/1 crop found at 1/f resolution with its top-left at (x0, y0) there, upsampled
+    """A 0/255 crop found at 1/f resolution with its top-left at (x0, y0) there, upsampled
     bilinearly to full resolution: (0/1 crop cut to its bounding box, its x0, its y0)."""
-    m = np.pad(mask, 1)
+    m = cv2.copyMakeBorder(mask, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     size = (m.shape[1] * f, m.shape[0] * f)
-    big = cv2.resize(m * np.uint8(255), size, interpolation=cv2.INTER_LINEAR)
-    up: U8Array = np.asarray(np.where(big >= 128, 1, 0), np.uint8)
+    big = cv2.resize(m, size, interpolation=cv2.INTER_LINEAR)  # of 0/255
+    up: U8Array = np.asarray(cv2.threshold(big, 127, 1, cv2.THRESH_BINARY)[1], np.uint8)
     ox, oy = (x0 - 1) * f, (y0 - 1) * f  # full-res coordinate of up[0, 0]
     cx0, cy0 = max(0, -ox), max(0, -oy)
     cx1, cy1 = min(up.shape[1], shape[1] - ox), min(up.shape[0], shape[0] - oy)
@@ -606,9 +612,10 @@ def _split_discs(mask: U8Array, p: LitchiParams) -> list[BoolArray]:
     ys, xs = np.nonzero(peak)
     rs = dist[ys, xs]
     order = np.argsort(-rs, kind="stable")
-    xs, ys, rs = xs[order].astype(np.float64), ys[order].astype(np.float64), rs[order]
-    inside = padded > 0
-    covered = np.zeros(padded.shape, bool)
+    xs, ys, rs = xs[order].astype(np.float32), ys[order].astype(np.float32), rs[order]
+    ax = np.arange(padded.shape[1], dtype=np.float32)
+    ay = np.arange(padded.shape[0], dtype=np.float32)
+    free = padded > 0  # mask pixels no accepted disc covers yet
     centres: list[tuple[float, float, float]] = []
     alive = np.ones(len(xs), bool)
     for i in range(len(xs)):
@@ -618,34 +625,60 @@ def _split_discs(mask: U8Array, p: LitchiParams) -> list[BoolArray]:
         # the disc's window only
         x0, x1 = max(0, int(cx - cr)), min(padded.shape[1], int(cx + cr) + 2)
         y0, y1 = max(0, int(cy - cr)), min(padded.shape[0], int(cy + cr) + 2)
-        yy, xx = np.ogrid[y0:y1, x0:x1]
-        disc = (xx - cx) ** 2 + (yy - cy) ** 2 <= cr * cr
-        new = int((disc & inside[y0:y1, x0:x1] & ~covered[y0:y1, x0:x1]).sum())
-        if new < p.disc_min_new * max(1, int(disc.sum())):
+        disc = ((ay[y0:y1, None] - cy) ** 2 + (ax[None, x0:x1] - cx) ** 2) <= cr * cr
+        window = free[y0:y1, x0:x1]
+        if np.count_nonzero(disc & window) < p.disc_min_new * np.count_nonzero(disc):
             continue
         centres.append((cx, cy, cr))
-        covered[y0:y1, x0:x1] |= disc
+        window &= ~disc
         # later candidates (smaller radii) too near this centre can no longer be accepted
         alive &= np.hypot(xs - cx, ys - cy) >= p.disc_min_sep * np.maximum(rs, cr)
         if len(centres) >= p.disc_max_parts:
             break
     if len(centres) <= 1:
         return [mask > 0]
-    yy, xx = np.ogrid[1 : padded.shape[0] - 1, 1 : padded.shape[1] - 1]
-    power = np.stack([(xx - cx) ** 2 + (yy - cy) ** 2 - cr * cr for cx, cy, cr in centres])
-    owner = np.argmin(power, axis=0)
-    inside = inside[1:-1, 1:-1]
+    ax, ay = ax[1:-1], ay[1:-1]
+    best = np.full(mask.shape, np.inf, np.float32)
+    owner = np.zeros(mask.shape, np.int8)
+    for k, (cx, cy, cr) in enumerate(centres):
+        power = (ay[:, None] - cy) ** 2 + (ax[None, :] - cx) ** 2 - cr * cr
+        closer = power < best
+        best[closer] = power[closer]
+        owner[closer] = k
+    inside = mask > 0
     parts = [(owner == k) & inside for k in range(len(centres))]
     return [pm for pm in parts if pm.any()]
 
 
+def _mean_at(value: U8Array, mask: BoolArray, x0: int, y0: int, f: int) -> float:
+    """Mean of `value` (at 1/f resolution) over a full-resolution bool crop at (x0, y0)."""
+    sx, sy = (-x0) % f, (-y0) % f  # first crop pixels on the 1/f grid
+    sub = mask[sy::f, sx::f]
+    vx, vy = (x0 + sx) // f, (y0 + sy) // f
+    v = value[vy : vy + sub.shape[0], vx : vx + sub.shape[1]]
+    sub = sub[: v.shape[0], : v.shape[1]]
+    if not sub.any():
+        return float("inf")
+    return float(cv2.mean(v, sub.astype(np.uint8))[0])
+
+
 def _litchi_regions(
-    small: U8Array, f: int, shape: tuple[int, int], p: LitchiParams
+    small: U8Array, value: U8Array, f: int, shape: tuple[int, int], p: LitchiParams
 ) -> list[Region]:
     """Regions of a mask found at 1/f resolution: its connected components, each upsampled to
     full resolution and split there into touching fruit (the split needs the fruit's full
-    radius in pixels: at half resolution a litchi is ~8 px across its radius)."""
+    radius in pixels: at half resolution a litchi is ~8 px across its radius).
+
+    A region whose mean raw brightness `value` (max(B, G, R) at 1/f) is below
+    `min_rel_brightness` of the median over all fruit pixels is dropped: the illumination
+    normalisation lifts dark areas up to 6x, and there noise and coloured stray light (purple
+    LEDs on leaves and hairs) pass for red.
+    """
     n, lab, stats, _ = cv2.connectedComponentsWithStats(small, connectivity=8)
+    fg = small > 0
+    dark = None
+    if p.min_rel_brightness > 0 and fg.any():
+        dark = p.min_rel_brightness * float(np.median(value[fg]))
     min_area = max(p.split.min_area_px, int(p.split.min_area_frac * shape[0] * shape[1]))
     out: list[Region] = []
     for j in range(1, n):
@@ -653,7 +686,7 @@ def _litchi_regions(
         if area * f * f < min_area:
             continue
         crop = np.asarray(lab[y : y + h, x : x + w] == j, np.uint8)
-        up = (crop, x, y) if f == 1 else _upscale_mask(crop, x, y, f, shape)
+        up = (crop, x, y) if f == 1 else _upscale_mask(crop * np.uint8(255), x, y, f, shape)
         if up is None:
             continue
         m, ux, uy = up
@@ -664,10 +697,66 @@ def _litchi_regions(
         else:
             parts = _split_component(m, p.split)
         for pm in parts:
+            if dark is not None and _mean_at(value, pm, ux, uy, f) < dark:
+                continue
             r = _region(pm, ux, uy)
             if r is not None and r.area >= min_area:
                 out.append(r)
     return out
+
+
+def _circle_refine(p: LitchiParams) -> Callable[[Region], Region]:
+    """Replace a region's centroid by the centre of a circle fitted to its convex hull.
+
+    A fruit partly hidden by a leaf, the image border or a fruit in front keeps an arc of its
+    outline; its convex hull is that arc closed by a chord whose two ends lie on the same
+    circle, so a least-squares (Kasa) circle through the hull vertices recovers the centre
+    (the litchi paper's Hough step, ~20x cheaper). The circle is kept when the hull vertices
+    fit it, its radius is plausible, and `circle_min_cover` of the disc is fruit.
+    """
+
+    # sample points of the unit disc (a polar grid) for the cover test
+    rho = np.sqrt((np.arange(8) + 0.5) / 8)[:, None]
+    th = np.linspace(0, 2 * np.pi, 16, endpoint=False)[None, :]
+    unit_x, unit_y = (rho * np.cos(th)).ravel(), (rho * np.sin(th)).ravel()
+
+    def refine(r: Region) -> Region:
+        m = r.mask.astype(np.uint8)
+        cnts, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        if not cnts:
+            return r
+        hull = cv2.convexHull(max(cnts, key=len))[:, 0, :].astype(np.float64)
+        n = len(hull)
+        if n < 6:
+            return r
+        # algebraic circle fit in centred coordinates: a 2x2 linear system
+        mx, my = hull.mean(axis=0)
+        u, v = hull[:, 0] - mx, hull[:, 1] - my
+        suu, svv, suv = float(u @ u), float(v @ v), float(u @ v)
+        uu, vv = u * u, v * v
+        bu = 0.5 * float(u @ (uu + vv))
+        bv = 0.5 * float(v @ (uu + vv))
+        det = suu * svv - suv * suv
+        if det <= 1e-9 * max(1.0, suu * svv):
+            return r
+        uc, vc = (bu * svv - bv * suv) / det, (bv * suu - bu * suv) / det
+        cx, cy = uc + mx, vc + my
+        rad = float(np.sqrt(uc * uc + vc * vc + (suu + svv) / n)) + 0.5  # pixel centres
+        resid = np.abs(np.hypot(u - uc, v - vc) + 0.5 - rad)
+        if np.count_nonzero(resid <= max(1.0, 0.08 * rad)) < 0.7 * n:
+            return r
+        if not (0.9 * r.radius <= rad <= 2.0 * r.radius + 2):
+            return r
+        px = np.rint(cx + rad * unit_x).astype(np.intp)
+        py = np.rint(cy + rad * unit_y).astype(np.intp)
+        ok = (px >= 0) & (py >= 0) & (px < m.shape[1]) & (py < m.shape[0])
+        cover = float(np.count_nonzero(m[py[ok], px[ok]])) / px.size
+        if cover < p.circle_min_cover:
+            return r
+        x0, y0 = r.bbox[0], r.bbox[1]
+        return Region(np.array([cx + x0, cy + y0]), r.bbox, r.area, r.mask, rad, circle=True)
+
+    return refine
 
 
 def _hough_refine(p: LitchiParams) -> Callable[[Region], Region]:
@@ -681,8 +770,8 @@ def _hough_refine(p: LitchiParams) -> Callable[[Region], Region]:
         )
         dist = cv2.distanceTransform(m, cv2.DIST_L2, 5)
         r_in = float(dist.max())
-        if r_in < 4:
-            return r
+        if r_in < 4 or r.area <= p.circle_min_excess * np.pi * r_in * r_in:
+            return r  # too small, or round already: its centroid is its centre
         blur = cv2.GaussianBlur(m, (0, 0), max(1.0, 0.08 * r_in))
         circles = cv2.HoughCircles(
             blur,
@@ -720,29 +809,6 @@ def _hough_refine(p: LitchiParams) -> Callable[[Region], Region]:
     return refine
 
 
-def _drop_dark(
-    regions: list[Region], small: U8Array, value: U8Array, f: int, min_rel: float
-) -> list[Region]:
-    """Regions whose raw brightness is at least `min_rel` of the median over all fruit pixels.
-
-    The illumination normalisation lifts dark areas up to 6x; there noise and coloured stray
-    light (purple LEDs on leaves and hairs) pass for red. A fruit much darker than the fruit
-    of the same image typically are is dropped.
-    """
-    fg = small > 0
-    if not fg.any():
-        return regions
-    ref = float(np.median(value[fg]))
-    out = []
-    for r in regions:
-        ys, xs = np.nonzero(r.mask)
-        v = value[np.minimum((ys + r.bbox[1]) // f, value.shape[0] - 1),
-                  np.minimum((xs + r.bbox[0]) // f, value.shape[1] - 1)]  # fmt: skip
-        if float(v.mean()) >= min_rel * ref:
-            out.append(r)
-    return out
-
-
 def segment_litchi(image: U8Array, params: LitchiParams | None = None) -> Segmentation:
     """Litchi method: wavelet normalisation, K-means fruit cluster, split, Hough circle centres.
 
@@ -772,15 +838,14 @@ def segment_litchi_views(
     works = [_working_lab(im, p, f) for im, f in zip(imgs, fs, strict=True)]
     labs = [lab for lab, _ in works]
     lut = _fruit_table(labs, p) if labs else None
-    refine = _hough_refine(p) if p.hough else None
+    refiners = {"circle": _circle_refine, "hough": _hough_refine}
+    refine = refiners[p.centre](p) if p.centre in refiners else None
     out = []
     for img, f, (lab, value) in zip(imgs, fs, works, strict=True):
         raw = np.zeros(lab.shape[:2], np.uint8) if lut is None else lut[_lut_index(lab)]
         small = _morphology(np.asarray(raw, np.uint8), p, f)
         shape = (img.shape[0], img.shape[1])
-        regions = _litchi_regions(small, f, shape, p)
-        if p.min_rel_brightness > 0 and regions:
-            regions = _drop_dark(regions, small, value, f, p.min_rel_brightness)
+        regions = _litchi_regions(small, value, f, shape, p)
         if refine is not None:
             regions = [refine(r) for r in regions]
         regions.sort(key=lambda r: (float(r.centroid[1]), float(r.centroid[0])))
