@@ -10,6 +10,7 @@ Usage:
     python scripts/bench_vision.py scenes DIR [DIR ...] [--methods epipolar,ncc,multi]
     python scripts/bench_vision.py realdata [--root tests/fixtures/tomato_plant_factory]
     python scripts/bench_vision.py timing DIR [--repeat 30]
+    python scripts/bench_vision.py fruit2d DIR [DIR ...]
 """
 
 from __future__ import annotations
@@ -222,6 +223,55 @@ def bench_realdata(root: Path) -> None:
         )
 
 
+# litchi_default draws single-fruit radii from 14..18 mm; truth.json has no per-fruit radius
+FRUIT_RADIUS_M = 0.016
+
+
+def bench_fruit2d(dirs: list[Path]) -> None:
+    """Per-fruit recognition in the images (litchi): segmentation only, no matching.
+
+    In every camera, each fruit of a cluster that camera sees at least half of (truth.json
+    "visible") and whose centre projects into the image is recognised when a region centroid
+    lies within 0.6 fruit radii of its projected centre, one region per fruit (nearest first).
+    Fruit hidden behind others of a seen cluster count as missed, so 100 % is out of reach.
+    """
+    from vision.segment import segment_litchi_views
+
+    fruit = hit = regions = 0
+    for d in dirs:
+        rig, images, truth, crop = load_scene(d)
+        if crop != "litchi":
+            raise SystemExit(f"{d}: fruit2d needs a litchi scene")
+        segs = segment_litchi_views(images)
+        for ci, (cam, seg) in enumerate(zip(rig.cameras, segs, strict=True)):
+            cents = seg.centroids
+            regions += len(cents)
+            free = np.ones(len(cents), bool)  # regions not yet given to a fruit
+            for b in truth:
+                if b["visible"][ci] < 0.5:
+                    continue
+                pts = np.array(b["fruit_positions"], float)
+                for uv, z in zip(cam.project(pts), cam.depth(pts), strict=True):
+                    if not cam.in_image(uv[None], margin=5)[0]:
+                        continue
+                    fruit += 1
+                    r_px = cam.K[0, 0] * FRUIT_RADIUS_M / z
+                    if len(cents) == 0:
+                        continue
+                    dd = np.linalg.norm(cents - uv, axis=1)
+                    for k in np.argsort(dd):
+                        if dd[k] > 0.6 * r_px:
+                            break
+                        if free[k]:
+                            free[k] = False
+                            hit += 1
+                            break
+    print(
+        f"fruit recognised {hit / max(1, fruit):6.1%} ({hit}/{fruit}) over {len(dirs)} scenes,"
+        f" {regions} regions"
+    )
+
+
 def bench_timing(d: Path, repeat: int) -> None:
     """Median localize time per method on one scene, one thread."""
     cv2.setNumThreads(1)
@@ -257,6 +307,8 @@ def main(argv: list[str] | None = None) -> int:
         type=Path,
         default=Path(__file__).resolve().parents[1] / "tests/fixtures/tomato_plant_factory",
     )
+    f2 = sub.add_parser("fruit2d")
+    f2.add_argument("dirs", nargs="+", type=Path)
     t = sub.add_parser("timing")
     t.add_argument("dir", type=Path)
     t.add_argument("--repeat", type=int, default=30)
@@ -267,6 +319,8 @@ def main(argv: list[str] | None = None) -> int:
         print_scene_rows(rows)
     elif a.what == "realdata":
         bench_realdata(a.root)
+    elif a.what == "fruit2d":
+        bench_fruit2d(a.dirs)
     else:
         bench_timing(a.dir, a.repeat)
     return 0

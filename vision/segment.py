@@ -155,6 +155,9 @@ class LitchiParams:
         disc_min_sep: Accepted disc centres lie at least this many (larger) radii apart.
         disc_min_new: A disc is accepted when this fraction of it is mask not yet covered.
         disc_max_parts: At most this many discs per component.
+        disc_min_scale: Components thinner (inscribed radius) than this fraction of the
+            image's thickest one are not split: a stem or a thin rim would become a chain of
+            small discs.
         min_rel_brightness: Drop regions whose mean raw brightness max(B, G, R) is below this
             fraction of the median over the image's fruit pixels (0 keeps all; see
             `_litchi_regions`).
@@ -188,8 +191,9 @@ class LitchiParams:
     disc_min_sep: float = 0.6
     disc_min_new: float = 0.5
     disc_max_parts: int = 12
+    disc_min_scale: float = 0.25
     min_rel_brightness: float = 0.4
-    centre: str = "circle"
+    centre: str = "centroid"
     circle_min_excess: float = 0.0
     circle_min_cover: float = 0.8
     circle_min_support: float = 0.5
@@ -680,18 +684,26 @@ def _litchi_regions(
     if p.min_rel_brightness > 0 and fg.any():
         dark = p.min_rel_brightness * float(np.median(value[fg]))
     min_area = max(p.split.min_area_px, int(p.split.min_area_frac * shape[0] * shape[1]))
-    out: list[Region] = []
+    # the inscribed radius of each component at 1/f, and the image's fruit scale (the largest)
+    dist = np.asarray(cv2.distanceTransform(small, cv2.DIST_L2, 3), np.float32)
+    comps = []
     for j in range(1, n):
         x, y, w, h, area = (int(v) for v in stats[j])
         if area * f * f < min_area:
             continue
         crop = np.asarray(lab[y : y + h, x : x + w] == j, np.uint8)
+        comps.append((x, y, crop, cv2.minMaxLoc(dist[y : y + h, x : x + w], crop)[1]))
+    scale = max((c[3] for c in comps), default=0.0)
+    out: list[Region] = []
+    for x, y, crop, r_in in comps:
         up = (crop, x, y) if f == 1 else _upscale_mask(crop * np.uint8(255), x, y, f, shape)
         if up is None:
             continue
         m, ux, uy = up
         if int(m.sum()) < 2 * min_area:
             parts = [m > 0]
+        elif p.split_by_discs and r_in < p.disc_min_scale * scale:
+            parts = [m > 0]  # thin (a stem, a rim): not a chain of fruit
         elif p.split_by_discs:
             parts = _split_discs(m, p)
         else:
