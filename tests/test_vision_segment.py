@@ -101,9 +101,9 @@ def test_litchi_splits_overlapping_fruit(sep: float) -> None:
     for c in centres:
         cv2.circle(img, c, 24, (40, 40, 200), -1)
     cv2.circle(img, (250, 60), 20, (40, 40, 200), -1)  # a lone fruit stays whole
-    eroded = segment_litchi(img, LitchiParams(split_by_discs=False, centre="centroid"))
+    eroded = segment_litchi(img, LitchiParams(split_by_discs=False, hough=False))
     assert len(eroded.regions) == 2
-    seg = segment_litchi(img, LitchiParams(centre="centroid"))
+    seg = segment_litchi(img, LitchiParams(hough=False))
     assert len(seg.regions) == 3
     c = seg.centroids
     # a part's centroid moves away from the overlap (~3 px here); within 0.2 radii
@@ -134,9 +134,9 @@ def test_litchi_drops_dark_red_specks() -> None:
     img[:, 200:] = (4, 6, 4)  # a dark background on the right
     cv2.circle(img, (90, 120), 24, (40, 40, 200), -1)
     cv2.circle(img, (260, 120), 10, (5, 5, 22), -1)  # red, but 9x darker
-    kept = segment_litchi(img, LitchiParams(centre="centroid"))
+    kept = segment_litchi(img, LitchiParams(hough=False))
     assert len(kept.regions) == 1 and abs(kept.regions[0].centroid[0] - 90) < 2
-    both = segment_litchi(img, LitchiParams(centre="centroid", min_rel_brightness=0.0))
+    both = segment_litchi(img, LitchiParams(hough=False, min_rel_brightness=0.0))
     assert len(both.regions) == 2
 
 

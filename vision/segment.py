@@ -8,8 +8,10 @@ Two methods, after the papers (see ../shared/papers/README.md):
   Euclidean distance transform: eroding k times by a disk keeps the pixels farther than k from
   the background), region centroids.
 - `segment_litchi` (litchi paper): wavelet illumination normalisation, K-means colour clustering
-  into fruit / leaf / branch / background clusters, the same split of touching fruit, and Hough
-  circles that recover the centre of partly occluded fruit.
+  into fruit / leaf / branch / background clusters (at half resolution, one colour model for
+  all the views of a rig: `segment_litchi_views`), a split of touching fruit by a greedy cover
+  with inscribed discs at full resolution, and optionally Hough circles that recover the centre
+  of partly occluded fruit.
 
 Images are BGR uint8 (H, W, 3) as cv2 reads them. Pixel (0, 0) is the centre of the top-left
 pixel. Thresholds are parameters (frozen dataclasses with defaults).
@@ -161,11 +163,10 @@ class LitchiParams:
         min_rel_brightness: Drop regions whose mean raw brightness max(B, G, R) is below this
             fraction of the median over the image's fruit pixels (0 keeps all; see
             `_litchi_regions`).
-        centre: How a region's centre is estimated: "circle" (a circle fitted to its convex
-            hull, `_circle_refine`), "hough" (Hough circles, `_hough_refine`) or "centroid".
-        circle_min_excess: Hough circles are sought only for regions larger than this many
-            times the area of their inscribed disc (a whole round fruit is ~1.0-1.1: its
-            centroid is its centre already; partly hidden ones are larger).
+        hough: Move a region's centre to a Hough circle that explains it (the litchi paper's
+            step for partly hidden fruit). Off: on litchi_default it found 2 more of 45
+            clusters on seeds 0-7 and none more of 22 on 8-11, for ~3 ms more per stereo pair
+            (docs/vision.md).
         circle_min_cover: Fraction of a Hough circle that must be fruit to accept it.
         circle_min_support: Fraction of a region's pixels a circle must explain to replace the
             region centroid by the circle centre.
@@ -193,8 +194,7 @@ class LitchiParams:
     disc_max_parts: int = 12
     disc_min_scale: float = 0.25
     min_rel_brightness: float = 0.4
-    centre: str = "centroid"
-    circle_min_excess: float = 0.0
+    hough: bool = False
     circle_min_cover: float = 0.8
     circle_min_support: float = 0.5
     split: SplitParams = field(
@@ -717,60 +717,6 @@ def _litchi_regions(
     return out
 
 
-def _circle_refine(p: LitchiParams) -> Callable[[Region], Region]:
-    """Replace a region's centroid by the centre of a circle fitted to its convex hull.
-
-    A fruit partly hidden by a leaf, the image border or a fruit in front keeps an arc of its
-    outline; its convex hull is that arc closed by a chord whose two ends lie on the same
-    circle, so a least-squares (Kasa) circle through the hull vertices recovers the centre
-    (the litchi paper's Hough step, ~20x cheaper). The circle is kept when the hull vertices
-    fit it, its radius is plausible, and `circle_min_cover` of the disc is fruit.
-    """
-
-    # sample points of the unit disc (a polar grid) for the cover test
-    rho = np.sqrt((np.arange(8) + 0.5) / 8)[:, None]
-    th = np.linspace(0, 2 * np.pi, 16, endpoint=False)[None, :]
-    unit_x, unit_y = (rho * np.cos(th)).ravel(), (rho * np.sin(th)).ravel()
-
-    def refine(r: Region) -> Region:
-        m = r.mask.astype(np.uint8)
-        cnts, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        if not cnts:
-            return r
-        hull = cv2.convexHull(max(cnts, key=len))[:, 0, :].astype(np.float64)
-        n = len(hull)
-        if n < 6:
-            return r
-        # algebraic circle fit in centred coordinates: a 2x2 linear system
-        mx, my = hull.mean(axis=0)
-        u, v = hull[:, 0] - mx, hull[:, 1] - my
-        suu, svv, suv = float(u @ u), float(v @ v), float(u @ v)
-        uu, vv = u * u, v * v
-        bu = 0.5 * float(u @ (uu + vv))
-        bv = 0.5 * float(v @ (uu + vv))
-        det = suu * svv - suv * suv
-        if det <= 1e-9 * max(1.0, suu * svv):
-            return r
-        uc, vc = (bu * svv - bv * suv) / det, (bv * suu - bu * suv) / det
-        cx, cy = uc + mx, vc + my
-        rad = float(np.sqrt(uc * uc + vc * vc + (suu + svv) / n)) + 0.5  # pixel centres
-        resid = np.abs(np.hypot(u - uc, v - vc) + 0.5 - rad)
-        if np.count_nonzero(resid <= max(1.0, 0.08 * rad)) < 0.7 * n:
-            return r
-        if not (0.9 * r.radius <= rad <= 2.0 * r.radius + 2):
-            return r
-        px = np.rint(cx + rad * unit_x).astype(np.intp)
-        py = np.rint(cy + rad * unit_y).astype(np.intp)
-        ok = (px >= 0) & (py >= 0) & (px < m.shape[1]) & (py < m.shape[0])
-        cover = float(np.count_nonzero(m[py[ok], px[ok]])) / px.size
-        if cover < p.circle_min_cover:
-            return r
-        x0, y0 = r.bbox[0], r.bbox[1]
-        return Region(np.array([cx + x0, cy + y0]), r.bbox, r.area, r.mask, rad, circle=True)
-
-    return refine
-
-
 def _hough_refine(p: LitchiParams) -> Callable[[Region], Region]:
     """Replace a region's centroid by the centre of a Hough circle that explains it."""
 
@@ -782,8 +728,8 @@ def _hough_refine(p: LitchiParams) -> Callable[[Region], Region]:
         )
         dist = cv2.distanceTransform(m, cv2.DIST_L2, 5)
         r_in = float(dist.max())
-        if r_in < 4 or r.area <= p.circle_min_excess * np.pi * r_in * r_in:
-            return r  # too small, or round already: its centroid is its centre
+        if r_in < 4:
+            return r
         blur = cv2.GaussianBlur(m, (0, 0), max(1.0, 0.08 * r_in))
         circles = cv2.HoughCircles(
             blur,
@@ -822,11 +768,11 @@ def _hough_refine(p: LitchiParams) -> Callable[[Region], Region]:
 
 
 def segment_litchi(image: U8Array, params: LitchiParams | None = None) -> Segmentation:
-    """Litchi method: wavelet normalisation, K-means fruit cluster, split, Hough circle centres.
+    """Litchi method: wavelet normalisation, K-means fruit cluster, disc split, centroids.
 
     Colour clustering and morphology run at the working resolution (an area downscale,
     `LitchiParams.work_min_px`); each connected component is then upsampled to the image and
-    split into round fruit, and its centres refined, there.
+    split into round fruit there (`_split_discs`); dim regions are dropped (`_litchi_regions`).
 
     Args:
         image: BGR uint8 image (H, W, 3).
@@ -850,8 +796,7 @@ def segment_litchi_views(
     works = [_working_lab(im, p, f) for im, f in zip(imgs, fs, strict=True)]
     labs = [lab for lab, _ in works]
     lut = _fruit_table(labs, p) if labs else None
-    refiners = {"circle": _circle_refine, "hough": _hough_refine}
-    refine = refiners[p.centre](p) if p.centre in refiners else None
+    refine = _hough_refine(p) if p.hough else None
     out = []
     for img, f, (lab, value) in zip(imgs, fs, works, strict=True):
         raw = np.zeros(lab.shape[:2], np.uint8) if lut is None else lut[_lut_index(lab)]
