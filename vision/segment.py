@@ -19,6 +19,7 @@ pixel. Thresholds are parameters (frozen dataclasses with defaults).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -606,51 +607,52 @@ def _split_discs(mask: U8Array, p: LitchiParams) -> list[BoolArray]:
     pixels not yet covered. Each pixel then joins the disc of least power distance
     |x - c|^2 - r^2. A component no larger than `disc_split_area` single discs is kept whole.
     """
-    padded = np.pad(mask, 1)
+    padded = cv2.copyMakeBorder(mask, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     dist = np.asarray(cv2.distanceTransform(padded, cv2.DIST_L2, 5), np.float32)
-    r0 = float(dist.max())
-    area = int(mask.sum())
+    r0 = float(cv2.minMaxLoc(dist)[1])
+    area = cv2.countNonZero(mask)
     if r0 < 2.0 or area < p.disc_split_area * np.pi * r0 * r0:
         return [mask > 0]
     peak = (dist >= cv2.dilate(dist, np.ones((3, 3), np.uint8))) & (dist >= p.disc_min_r * r0)
     ys, xs = np.nonzero(peak)
     rs = dist[ys, xs]
     order = np.argsort(-rs, kind="stable")
-    xs, ys, rs = xs[order].astype(np.float32), ys[order].astype(np.float32), rs[order]
+    # few candidates (~5-15): plain Python floats for the bookkeeping
+    cand = [(float(xs[i]), float(ys[i]), float(rs[i])) for i in order]
     ax = np.arange(padded.shape[1], dtype=np.float32)
     ay = np.arange(padded.shape[0], dtype=np.float32)
     free = padded > 0  # mask pixels no accepted disc covers yet
     centres: list[tuple[float, float, float]] = []
-    alive = np.ones(len(xs), bool)
-    for i in range(len(xs)):
-        if not alive[i]:
+    H, W = padded.shape
+    for cx, cy, cr in cand:
+        # later candidates (smaller radii) too near an accepted centre cannot be accepted
+        if any(
+            math.hypot(cx - ax_, cy - ay_) < p.disc_min_sep * max(ar, cr)
+            for ax_, ay_, ar in centres
+        ):
             continue
-        cx, cy, cr = float(xs[i]), float(ys[i]), float(rs[i])
-        # the disc's window only
-        x0, x1 = max(0, int(cx - cr)), min(padded.shape[1], int(cx + cr) + 2)
-        y0, y1 = max(0, int(cy - cr)), min(padded.shape[0], int(cy + cr) + 2)
+        x0, x1 = max(0, int(cx - cr)), min(W, int(cx + cr) + 2)
+        y0, y1 = max(0, int(cy - cr)), min(H, int(cy + cr) + 2)
         disc = ((ay[y0:y1, None] - cy) ** 2 + (ax[None, x0:x1] - cx) ** 2) <= cr * cr
         window = free[y0:y1, x0:x1]
         if np.count_nonzero(disc & window) < p.disc_min_new * np.count_nonzero(disc):
             continue
         centres.append((cx, cy, cr))
         window &= ~disc
-        # later candidates (smaller radii) too near this centre can no longer be accepted
-        alive &= np.hypot(xs - cx, ys - cy) >= p.disc_min_sep * np.maximum(rs, cr)
         if len(centres) >= p.disc_max_parts:
             break
     if len(centres) <= 1:
         return [mask > 0]
     ax, ay = ax[1:-1], ay[1:-1]
     best = np.full(mask.shape, np.inf, np.float32)
-    owner = np.zeros(mask.shape, np.int8)
+    owner = np.zeros(mask.shape, np.uint8)
     for k, (cx, cy, cr) in enumerate(centres):
         power = (ay[:, None] - cy) ** 2 + (ax[None, :] - cx) ** 2 - cr * cr
         closer = power < best
         best[closer] = power[closer]
         owner[closer] = k
-    inside = mask > 0
-    parts = [(owner == k) & inside for k in range(len(centres))]
+    owner[mask == 0] = 255
+    parts = [owner == k for k in range(len(centres))]
     return [pm for pm in parts if pm.any()]
 
 
