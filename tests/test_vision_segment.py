@@ -49,12 +49,12 @@ def real_scores() -> tuple[float, float]:
 
 
 def test_red_fruit_recall_on_real_photos(real_scores: tuple[float, float]) -> None:
-    # issue 3 target: >= 90 % of the red boxes hold a region centroid (measured 92.5 %)
+    # issue 3 target: >= 90 % of the red boxes hold a region centroid (measured 92.2 %)
     assert real_scores[0] >= 0.90
 
 
 def test_red_fruit_precision_target_on_real_photos(real_scores: tuple[float, float]) -> None:
-    # issue 3 target: >= 90 % of the regions lie in a fruit box (measured 90.1 %; 84.9 % before
+    # issue 3 target: >= 90 % of the regions lie in a fruit box (measured 91.9 %; 84.9 % before
     # the disc split and the darkness test; a plain HSV threshold reaches 70 %)
     assert real_scores[1] >= 0.90
 

@@ -139,7 +139,9 @@ class LitchiParams:
         k: K-means clusters (fruit, leaf, branch, background and spares).
         kmeans_samples: About this many pixels (a regular subsample) fit the clusters; every
             pixel is then classified through a look-up table over quantised Lab.
-        kmeans_iterations: Lloyd iterations (at most; stops when the labels settle).
+        kmeans_iterations: Lloyd iterations at most (stops when no centre moves by 1e-3): run
+            to convergence; at 12 the real-photo precision swung by 2.4 points with the
+            sample count (87.7..90.1 %), converged it stays within 90.7..91.9 %.
         seed_reddest: Always seed one centre with the reddest samples, so that fruit get a
             cluster of their own instead of sharing one with brown soil or bark (without it,
             one of 16 rendered litchi views lost its fruit cluster that way). Without it the
@@ -180,7 +182,7 @@ class LitchiParams:
     work_max_factor: int = 2
     k: int = 6
     kmeans_samples: int = 2048
-    kmeans_iterations: int = 12
+    kmeans_iterations: int = 40
     seed_reddest: bool = True
     fruit_hue_lo_deg: float = 5.0
     fruit_hue_hi_deg: float = 62.0
