@@ -224,3 +224,19 @@ def test_localize_on_synthetic_litchi_scene() -> None:
     for t in targets:
         assert t.position.shape == (3,) and t.pixels.shape == (len(t.cameras), 2)
         assert t.reprojection_error_px < 4.0
+
+
+def test_litchi_takes_its_own_silhouette_agreement() -> None:
+    from vision.pipeline import MIN_AGREEMENT, PipelineParams, run_pipeline
+
+    rng = np.random.default_rng(2)
+    scene = make_scene(rng, "litchi", n_blooms=15)
+    rig = line_rig(2, 0.1)
+    images = [v.image for v in render_rig(scene, rig, rng)]
+    default = run_pipeline(images, rig, "litchi")
+    kept = [m for m in default.matches if m.agreement >= MIN_AGREEMENT["litchi"]]
+    assert MIN_AGREEMENT["litchi"] > MIN_AGREEMENT["rose"]
+    assert len(default.targets) <= len(kept)
+    # an explicit threshold overrides the crop's
+    loose = run_pipeline(images, rig, "litchi", params=PipelineParams(min_agreement=0.0))
+    assert len(loose.targets) >= len(default.targets)
