@@ -10,6 +10,7 @@ Usage:
     python scripts/bench_vision.py scenes DIR [DIR ...] [--methods epipolar,ncc,multi]
     python scripts/bench_vision.py realdata [--root tests/fixtures/tomato_plant_factory]
     python scripts/bench_vision.py timing DIR [--repeat 30]
+    python scripts/bench_vision.py fruit2d DIR [DIR ...]
 """
 
 from __future__ import annotations
@@ -112,8 +113,12 @@ def bench_scenes(
     align: bool = True,
     params: PipelineParams | None = None,
     cameras: list[int] | None = None,
+    level: str = "unit",
 ) -> dict[str, dict[str, float]]:
-    """Aggregate figures per (scene group, method); `cameras` keeps a subset of the rig."""
+    """Aggregate figures per (scene group, method); `cameras` keeps a subset of the rig.
+
+    `level="fruit"` scores litchi scenes per fruit instead of per cluster (see `units`).
+    """
     rows: dict[str, dict[str, float]] = {}
     for d in dirs:
         rig, images, truth, crop = load_scene(d)
@@ -123,7 +128,7 @@ def bench_scenes(
             # 'seen' is judged on the kept cameras only
             for b in truth:
                 b["visible"] = [b["visible"][c] for c in cameras]
-        pos, seen = units(truth, crop)
+        pos, seen = units(truth, crop, level)
         group = d.parent.name
         for m in methods:
             pp = params or PipelineParams()
@@ -131,6 +136,8 @@ def bench_scenes(
             tp = np.array([t.position for t in loc.targets]).reshape(-1, 3)
             s = score(tp, pos, seen)
             key = f"{group} [{len(rig)} cams] {m}{'' if align else ' (no align)'}"
+            if level == "fruit" and crop == "litchi":
+                key += " per fruit"
             # depth error along camera 0's axis of each found unit's nearest target [mm]
             for p in pos:
                 if len(tp) == 0:
@@ -216,6 +223,55 @@ def bench_realdata(root: Path) -> None:
         )
 
 
+# litchi_default draws single-fruit radii from 14..18 mm; truth.json has no per-fruit radius
+FRUIT_RADIUS_M = 0.016
+
+
+def bench_fruit2d(dirs: list[Path]) -> None:
+    """Per-fruit recognition in the images (litchi): segmentation only, no matching.
+
+    In every camera, each fruit of a cluster that camera sees at least half of (truth.json
+    "visible") and whose centre projects into the image is recognised when a region centroid
+    lies within 0.6 fruit radii of its projected centre, one region per fruit (nearest first).
+    Fruit hidden behind others of a seen cluster count as missed, so 100 % is out of reach.
+    """
+    from vision.segment import segment_litchi_views
+
+    fruit = hit = regions = 0
+    for d in dirs:
+        rig, images, truth, crop = load_scene(d)
+        if crop != "litchi":
+            raise SystemExit(f"{d}: fruit2d needs a litchi scene")
+        segs = segment_litchi_views(images)
+        for ci, (cam, seg) in enumerate(zip(rig.cameras, segs, strict=True)):
+            cents = seg.centroids
+            regions += len(cents)
+            free = np.ones(len(cents), bool)  # regions not yet given to a fruit
+            for b in truth:
+                if b["visible"][ci] < 0.5:
+                    continue
+                pts = np.array(b["fruit_positions"], float)
+                for uv, z in zip(cam.project(pts), cam.depth(pts), strict=True):
+                    if not cam.in_image(uv[None], margin=5)[0]:
+                        continue
+                    fruit += 1
+                    r_px = cam.K[0, 0] * FRUIT_RADIUS_M / z
+                    if len(cents) == 0:
+                        continue
+                    dd = np.linalg.norm(cents - uv, axis=1)
+                    for k in np.argsort(dd):
+                        if dd[k] > 0.6 * r_px:
+                            break
+                        if free[k]:
+                            free[k] = False
+                            hit += 1
+                            break
+    print(
+        f"fruit recognised {hit / max(1, fruit):6.1%} ({hit}/{fruit}) over {len(dirs)} scenes,"
+        f" {regions} regions"
+    )
+
+
 def bench_timing(d: Path, repeat: int) -> None:
     """Median localize time per method on one scene, one thread."""
     cv2.setNumThreads(1)
@@ -239,21 +295,32 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--methods", default="epipolar,ncc,multi")
     s.add_argument("--no-align", action="store_true", help="centroids, no silhouette alignment")
     s.add_argument("--cameras", default=None, help="comma-separated subset of rig cameras")
+    s.add_argument(
+        "--level",
+        choices=("unit", "fruit"),
+        default="unit",
+        help="litchi: score clusters (unit) or single fruit",
+    )
     r = sub.add_parser("realdata")
     r.add_argument(
         "--root",
         type=Path,
         default=Path(__file__).resolve().parents[1] / "tests/fixtures/tomato_plant_factory",
     )
+    f2 = sub.add_parser("fruit2d")
+    f2.add_argument("dirs", nargs="+", type=Path)
     t = sub.add_parser("timing")
     t.add_argument("dir", type=Path)
     t.add_argument("--repeat", type=int, default=30)
     a = ap.parse_args(argv)
     if a.what == "scenes":
         cams = [int(c) for c in a.cameras.split(",")] if a.cameras else None
-        print_scene_rows(bench_scenes(a.dirs, a.methods.split(","), not a.no_align, None, cams))
+        rows = bench_scenes(a.dirs, a.methods.split(","), not a.no_align, None, cams, a.level)
+        print_scene_rows(rows)
     elif a.what == "realdata":
         bench_realdata(a.root)
+    elif a.what == "fruit2d":
+        bench_fruit2d(a.dirs)
     else:
         bench_timing(a.dir, a.repeat)
     return 0

@@ -285,3 +285,19 @@ def test_plausibility_rejects_merged_and_border_cut_regions() -> None:
     assert border_pixels(cut, cam.width, cam.height) > 0.0
     assert not check(cut)
     assert check(_disc(np.array([centre[0], cam.height - 40.0]), 0.02 * f / 0.9))
+
+
+def test_litchi_takes_its_own_silhouette_agreement() -> None:
+    from vision.pipeline import MIN_AGREEMENT, PipelineParams, run_pipeline
+
+    rng = np.random.default_rng(2)
+    scene = make_scene(rng, "litchi", n_blooms=15)
+    rig = line_rig(2, 0.1)
+    images = [v.image for v in render_rig(scene, rig, rng)]
+    default = run_pipeline(images, rig, "litchi")
+    kept = [m for m in default.matches if m.agreement >= MIN_AGREEMENT["litchi"]]
+    assert MIN_AGREEMENT["litchi"] > MIN_AGREEMENT["rose"]
+    assert len(default.targets) <= len(kept)
+    # an explicit threshold overrides the crop's
+    loose = run_pipeline(images, rig, "litchi", params=PipelineParams(min_agreement=0.0))
+    assert len(loose.targets) >= len(default.targets)
