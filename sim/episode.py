@@ -51,7 +51,7 @@ from sim.snapshot import settle
 from sim.targets import HarvestTarget, deeper, harvest_targets
 from sim.truth import BloomTruth, scene_truth
 from vision.camera import Rig
-from vision.pipeline import Localization, run_pipeline
+from vision.pipeline import Localization, PipelineParams, run_pipeline
 from vision.segment import Segmentation
 
 ARM_ACTUATORS = tuple(
@@ -96,6 +96,14 @@ MAX_OPENING_M = 0.015
 # crop's nominal stem radius, the controller's prior knowledge [m].
 PAD_FACE_M = 0.001
 STEM_RADIUS_M = 0.0025
+# The harvester's vision settings: the localisation pipeline's rose defaults drop blooms whose
+# silhouette the image border or a merge cuts and take depth from the silhouette ends (the
+# best localisation answer: fewer false targets, docs/vision.md), but the clipper tolerates
+# 10-20 mm and a wasted attempt costs only time, so the harvest keeps every match. Measured,
+# rose_default seeds 0-19 with the target memory: these settings 146/200, the defaults 133.
+HARVEST_VISION = PipelineParams(
+    edges=False, max_size_m=float("inf"), max_border_frac=float("inf"), fit_cut=False
+)
 VIDEO_FPS = 20
 VIDEO_SIZE = (480, 360)
 
@@ -211,7 +219,8 @@ def _perceive(w: _World, crop: str, scenario: Scenario) -> tuple[Localization, l
         for cam in w.scene.rig_cameras
     ]
     t1 = time.perf_counter()
-    loc = run_pipeline(images, w.rig, crop)  # type: ignore[arg-type]
+    params = HARVEST_VISION if crop == "rose" else None
+    loc = run_pipeline(images, w.rig, crop, params=params)  # type: ignore[arg-type]
     w.wall["rendering"] += t1 - t0
     w.wall["vision"] += time.perf_counter() - t1
     return loc, images
@@ -576,6 +585,7 @@ def _run(
         _write_overlays(out, images, w.rig, first)
     pending = list(first_targets)
     last_targets = list(first_targets)
+    memory = list(first_targets)  # every unit seen so far, at its latest estimate
     attempts: list[_Attempt] = []
     tried: list[np.ndarray] = []
     drop = _drop_position(w)
@@ -630,6 +640,10 @@ def _run(
             fresh = harvest_targets(loc.targets, crop, scenario.plant, harvester)
             last_targets = fresh
             pending = [t for t in fresh if _tries(tried, t) < MAX_ATTEMPTS]
+            # A unit seen before but not in this look (a match that flickers with the noise
+            # and the changed scene) stays a target until tried once.
+            pending += [t for t in _unseen(memory, fresh) if _tries(tried, t) == 0]
+            memory = _remember(memory, fresh)
         cuts = _hold(w, FINAL_SETTLE_S)
         if attempts:
             attempts[-1].cut += cuts
@@ -650,6 +664,21 @@ def _run(
     return EpisodeResult(
         scenario=scenario.to_dict(), seed=seed, blooms=tuple(blooms), summary=summary, error=error
     )
+
+
+def _near(t: HarvestTarget, others: list[HarvestTarget]) -> bool:
+    p = np.array(t.position)
+    return any(np.linalg.norm(p - np.array(o.position)) <= SAME_UNIT_M for o in others)
+
+
+def _unseen(memory: list[HarvestTarget], fresh: list[HarvestTarget]) -> list[HarvestTarget]:
+    """The remembered units that no fresh target stands for."""
+    return [m for m in memory if not _near(m, fresh)]
+
+
+def _remember(memory: list[HarvestTarget], fresh: list[HarvestTarget]) -> list[HarvestTarget]:
+    """The fresh targets, and the remembered units they do not stand for."""
+    return fresh + _unseen(memory, fresh)
 
 
 def _tries(tried: list[np.ndarray], t: HarvestTarget) -> int:

@@ -14,6 +14,7 @@ from sim import episode as E  # noqa: N812
 from sim.cli import main
 from sim.results import FAILURES
 from sim.scenario import scenario_from_dict
+from sim.targets import HarvestTarget
 from sim.truth import scene_truth
 
 SMALL = {"plant": {"blooms": 3}, "episode": {"time_limit_s": 40.0}}
@@ -118,6 +119,17 @@ def test_regrip_rules_from_the_clipper_encoders() -> None:
     left_centre = 0.019 + E.PAD_FACE_M - E.STEM_RADIUS_M
     assert how["opening_m"] == pytest.approx(0.5 * (left_centre - how["lateral_m"]))
     assert how["back_m"] > 0
+
+
+def test_units_seen_before_stay_targets_until_tried() -> None:
+    def target(x: float) -> HarvestTarget:
+        return HarvestTarget((x, 0.0, 0.8), (x, 0.0, 0.75), (0,), (0, 1), 0.5)
+
+    memory = [target(0.5), target(0.7)]
+    fresh = [target(0.51)]  # the first unit seen again (1 cm off), the second not
+    assert E._unseen(memory, fresh) == [target(0.7)]
+    assert E._remember(memory, fresh) == [target(0.51), target(0.7)]  # the newest estimate
+    assert E._unseen(memory, [target(0.51), target(0.72)]) == []
 
 
 @pytest.fixture(scope="module")
