@@ -1,9 +1,9 @@
 """CI regression of the harvest success rate on fixed seeds of the default scenarios.
 
-Fails when the success rate falls below the stored baseline (tests/baselines/success.json) by
-more than its statistical margin: the baseline rate must lie inside or below the 95 % Wilson
-interval of the rate measured now. To re-baseline after a deliberate change:
-`python scripts/bench_episode.py --scenario NAME --seeds A:B` and edit the file.
+Fails when the success rate falls below the stored baseline (tests/baselines/success.json, the
+rate of a longer run) by more than its statistical margin: the baseline rate must lie inside or
+below the 95 % Wilson interval of the rate measured now on the file's CI seeds. To re-baseline
+after a deliberate change: `python scripts/update_baseline.py` (the command is in the file).
 """
 
 from __future__ import annotations
@@ -26,11 +26,11 @@ def test_success_rate_holds(name: str) -> None:
     base = BASELINES[name]
     scenario = load_scenario(name)
     harvested = total = 0
-    for seed in base["seeds"]:
+    for seed in base["ci_seeds"]:
         summary = run_episode(scenario, seed).summary
         harvested += summary.harvested
         total += summary.total
-    assert total == base["total"]
+    assert total == base["ci_total"]
     _, upper = wilson_interval(harvested, total)
     baseline_rate = base["harvested"] / base["total"]
     assert baseline_rate <= upper, (

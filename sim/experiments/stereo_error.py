@@ -189,7 +189,10 @@ def run_trial(t: Trial) -> Row:
 
 def _design(options: Options) -> tuple[tuple[float, ...], tuple[float, ...], int, int]:
     if options.quick:
-        return (50.0, 200.0), (500.0, 1250.0), options.reps or 2, 1
+        # 4 blooms a cell: with the silhouette-end disparity a lone bloom is located to ~1-2 mm,
+        # and 2 reps let one bloom's placement hide the distance x baseline trend (measured:
+        # 50 mm x 1250 mm 1.1 mm vs 200 mm x 1250 mm 2.3 mm at 2 reps; 4.4 vs 1.6 at 4).
+        return (50.0, 200.0), (500.0, 1250.0), options.reps or 4, 1
     return BASELINES_MM, DISTANCES_MM, options.reps or REPS, SHRUB_REPS
 
 
