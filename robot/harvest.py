@@ -112,6 +112,9 @@ class HarvestConfig:
         carry_acceleration_scale: Acceleration (and jerk) limits of the move to the bin, as
             a fraction of the arm's: a unit held by friction alone swings in the jaws when the
             arm accelerates hard, and a swing can tear it out.
+        transit_blend_s: With a transit radius, the move leaves for the next pose this long
+            before it would come to rest in the transit pose (see
+            :func:`robot.trajectory.plan_waypoints`), so the arm does not stop there [s].
     """
 
     precut_offset_m: float = 0.08
@@ -125,8 +128,11 @@ class HarvestConfig:
     dt: float = CONTROL_DT
     transit_radius_m: float | None = None
     carry_acceleration_scale: float = 1.0
+    transit_blend_s: float = 0.0
 
     def __post_init__(self) -> None:
+        if self.transit_blend_s < 0:
+            raise RobotError("transit_blend_s must be >= 0 [s]")
         if not 0 < self.carry_acceleration_scale <= 1:
             raise RobotError("carry_acceleration_scale must be in (0, 1]")
         if self.transit_radius_m is not None and not self.transit_radius_m > 0:
@@ -485,7 +491,11 @@ def _plan_with_pitch(
     else:
         q_in = _transit_pose(arm, precut, q_pre, cfg.transit_radius_m)
         to_pre = plan_waypoints(
-            np.append(q0, c0), [np.append(q_in, c_open), np.append(q_pre, c_open)], limits5, dt=dt
+            np.append(q0, c0),
+            [np.append(q_in, c_open), np.append(q_pre, c_open)],
+            limits5,
+            dt=dt,
+            blend_s=cfg.transit_blend_s,
         )
     carry = plan_carry(arm, q_cut, pitch, drop, cfg)
     segments = (
@@ -536,7 +546,13 @@ def plan_carry(
         to_bin = plan_trajectory(retract.q[-1], q_drop, _carry_limits(arm, cfg), dt=dt)
     else:
         q_out = _transit_pose(arm, retreat_goal, retract.q[-1], cfg.transit_radius_m)
-        to_bin = plan_waypoints(retract.q[-1], [q_out, q_drop], _carry_limits(arm, cfg), dt=dt)
+        to_bin = plan_waypoints(
+            retract.q[-1],
+            [q_out, q_drop],
+            _carry_limits(arm, cfg),
+            dt=dt,
+            blend_s=cfg.transit_blend_s,
+        )
     return (
         Segment("retract", _with_clipper(retract, c_closed)),
         Segment("to_bin", _with_clipper(to_bin, c_closed)),

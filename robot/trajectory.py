@@ -256,12 +256,16 @@ def plan_waypoints(
     *,
     dt: float = CONTROL_DT,
     velocities: Sequence[object | None] | None = None,
+    blend_s: float = 0.0,
 ) -> JointTrajectory:
     """A trajectory through a sequence of waypoints, sampled every ``dt``.
 
     Each leg is time-optimal between its end states. By default the arm stops at every
     waypoint; ``velocities[i]`` gives a pass-through velocity at waypoint i instead (the last
-    waypoint always stops).
+    waypoint always stops). With ``blend_s``, each leg into an intermediate waypoint is left
+    that long before its end, from its state there (position, velocity, acceleration), for a
+    time-optimal leg to the next waypoint: the corner is cut, within the limits, by what the
+    arm moves in the last ``blend_s`` of the leg.
 
     Args:
         q_start: Start positions (at rest) [rad or m].
@@ -269,10 +273,14 @@ def plan_waypoints(
         limits: Joint limits.
         dt: Control period [s].
         velocities: Optional velocity at each waypoint (None entries = stop).
+        blend_s: Time before reaching an intermediate waypoint at which the next leg starts
+            [s] (>= 0; rounded down to the control grid).
 
     Returns:
         The sampled trajectory.
     """
+    if blend_s < 0:
+        raise RobotError(f"blend_s must be >= 0 [s], got {blend_s}")
     if not waypoints:
         raise RobotError("plan_waypoints needs at least one waypoint")
     if velocities is not None and len(velocities) != len(waypoints):
@@ -282,10 +290,15 @@ def plan_waypoints(
     parts = []
     q = np.asarray(q_start, dtype=float)
     v: object | None = None
+    a: object | None = None
     for i, goal in enumerate(waypoints):
         last = i == len(waypoints) - 1
         v_goal = None if (velocities is None or last) else velocities[i]
-        part = plan_trajectory(q, goal, limits, dt=dt, v_start=v, v_goal=v_goal)
+        part = plan_trajectory(q, goal, limits, dt=dt, v_start=v, a_start=a, v_goal=v_goal)
+        cut = 0 if last else min(math.floor(blend_s / dt + 1e-9), part.t.size - 2)
+        if cut > 0:
+            n = part.t.size - cut
+            part = JointTrajectory(dt, part.t[:n], part.q[:n], part.qd[:n], part.qdd[:n])
         parts.append(part)
-        q, v = part.q[-1], part.qd[-1]
+        q, v, a = part.q[-1], part.qd[-1], (part.qdd[-1] if cut > 0 else None)
     return concatenate(parts)

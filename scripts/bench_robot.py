@@ -17,6 +17,9 @@ Usage:
 
 from __future__ import annotations
 
+import sim.gl  # noqa: F401  (first: the headless GL backend is chosen before MuJoCo loads)
+
+# isort: split
 import argparse
 import itertools
 import json

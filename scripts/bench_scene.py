@@ -7,6 +7,9 @@ Medians over repeats and seeds. Rendering is off-screen (EGL; llvmpipe on a mach
 
 from __future__ import annotations
 
+import sim.gl  # noqa: F401  (first: the headless GL backend is chosen before MuJoCo loads)
+
+# isort: split
 import argparse
 import json
 import statistics

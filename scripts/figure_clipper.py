@@ -9,6 +9,9 @@ camera that follows the clipper's cut point.
 
 from __future__ import annotations
 
+import sim.gl  # noqa: F401  (first: the headless GL backend is chosen before MuJoCo loads)
+
+# isort: split
 import argparse
 import sys
 

@@ -74,8 +74,13 @@ FINAL_SETTLE_S = 0.6
 # jaw slides off it instead of hanging there. The park pose the cameras look from keeps the
 # clipper level (pointing down raises the upper arm into the right camera's view).
 DROP_PITCH = -0.8
+# The moves through the transit pose leave for the next pose 0.3 s before they would stop
+# there: rose_default 0-19 cycle 6.23 -> 5.73 s, harvested 146 -> 146, leaves touched +6 %.
 HARVEST_CONFIG = HarvestConfig(
-    transit_radius_m=0.25, carry_acceleration_scale=0.5, drop_pitch=DROP_PITCH
+    transit_radius_m=0.25,
+    carry_acceleration_scale=0.5,
+    drop_pitch=DROP_PITCH,
+    transit_blend_s=0.3,
 )
 RETRY_CONFIG = replace(HARVEST_CONFIG, pitches=(0.3, -0.3, 0.6, 0.0, -0.6, 0.9))
 # Regrips after a close the clipper's encoder (mean half-gap of the jaws) calls wrong, per

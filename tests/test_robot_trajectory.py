@@ -86,6 +86,24 @@ def test_waypoints_pass_every_waypoint(arm: Arm) -> None:
     np.testing.assert_allclose(through.q[-1], waypoints[-1], atol=1e-9)
 
 
+def test_blended_waypoints_cut_the_corner_within_the_limits(arm: Arm) -> None:
+    limits = arm.limits
+    waypoints = [np.array([0.5, 0.3, -0.5, 0.2]), np.array([-0.5, 1.0, -1.0, 0.0])]
+    stop = plan_waypoints(arm.home, waypoints, limits)
+    blend = plan_waypoints(arm.home, waypoints, limits, blend_s=0.2)
+    _assert_within(blend, limits)
+    np.testing.assert_allclose(np.diff(blend.t), CONTROL_DT, atol=1e-12)
+    np.testing.assert_allclose(blend.q[-1], waypoints[-1], atol=1e-9)  # ends at rest there
+    np.testing.assert_allclose(blend.qd[-1], 0.0, atol=1e-9)
+    assert blend.duration < stop.duration  # the stop at the waypoint is saved
+    # it never stops on the way, and passes near (not through) the intermediate waypoint
+    assert np.all(np.max(np.abs(blend.qd[1:-1]), axis=1) > 1e-6)
+    gap = np.min(np.max(np.abs(blend.q - waypoints[0]), axis=1))
+    assert 1e-6 < gap < 0.2
+    with pytest.raises(RobotError, match="blend_s"):
+        plan_waypoints(arm.home, waypoints, limits, blend_s=-0.1)
+
+
 def test_concatenate_and_hold() -> None:
     limits = JointLimits(np.ones(2), np.ones(2) * 4, np.ones(2) * 40)
     a = plan_trajectory([0.0, 0.0], [1.0, 0.5], limits)
