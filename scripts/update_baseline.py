@@ -4,9 +4,9 @@ The CI regression test (tests/test_regression.py) runs a few fixed seeds and fai
 long-run success rate stored here lies above the 95 % Wilson interval of the rate it measures.
 Re-run this after a deliberate change to the harvest (and commit the file with the change):
 
-    python scripts/update_baseline.py [--seeds 0:20] [--ci-seeds 0:3] [--workers 2]
+    python scripts/update_baseline.py [--seeds 0:20] [--ci-seeds 0:5] [--workers 2]
         [--scenarios rose_default,litchi_default]
-    python scripts/update_baseline.py --from-json rose.json litchi.json [--ci-seeds 0:3]
+    python scripts/update_baseline.py --from-json rose.json litchi.json [--ci-seeds 0:5]
 
 --from-json takes the episodes of `scripts/bench_episode.py --json` runs instead of running
 them again (each file: one scenario, its seeds).
@@ -69,7 +69,7 @@ def _from_json(paths: list[str]) -> dict[str, dict[int, tuple[int, int]]]:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", default="0:20", help="seeds of the long run, start:stop")
-    p.add_argument("--ci-seeds", default="0:3", help="seeds the CI test runs, start:stop")
+    p.add_argument("--ci-seeds", default="0:5", help="seeds the CI test runs, start:stop")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--scenarios", default="rose_default,litchi_default")
     p.add_argument("--from-json", nargs="+", default=None, metavar="FILE")
