@@ -142,6 +142,9 @@ def test_litchi_quick_structure() -> None:
     ]
     assert all(r["fruit"] > 0 for r in classes)
     assert all(0 <= r["recognition_pct"] <= 100 for r in classes)
+    # recognition counts both images: an unoccluded fruit in view is found in each (the
+    # litchi paper: 98.8 %); a count that ors the two images could never pass 50 %
+    assert classes[0]["recognition_pct"] > 80.0
     dist = [r for r in rows if r["row"] == "distance"]
     assert [r["distance_mm"] for r in dist] == [400.0, 1200.0]
     # matched fruit are localised well inside a fruit radius

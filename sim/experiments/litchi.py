@@ -128,8 +128,9 @@ def run_trial(t: Trial) -> list[Row]:
                 "class": cls,
                 "visible": v,
                 "depth_mm": float(rig[0].depth(c[None])[0]) * 1e3,
-                "recognised_left": recog[0],
-                "recognised_right": recog[1],
+                # plain bools: numpy's bool_ + bool_ is a logical or, not a count
+                "recognised_left": bool(recog[0]),
+                "recognised_right": bool(recog[1]),
                 "matched": err is not None,
                 "target_within_25mm": near,
                 "error_mm": err,
