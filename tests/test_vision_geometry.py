@@ -8,7 +8,7 @@ import pytest
 from vision.camera import Camera, Rig, look_at
 from vision.epipolar import epipolar_lines, fundamental, line_distances
 from vision.errors import VisionError
-from vision.triangulate import triangulate, triangulate_dlt
+from vision.triangulate import triangulate, triangulate_dlt, triangulate_many
 
 
 def _random_rig(rng: np.random.Generator, n: int, distortion: bool) -> Rig:
@@ -84,3 +84,22 @@ def test_triangulate_bad_input() -> None:
         triangulate([c], [[1.0, 2.0]])
     with pytest.raises(VisionError, match="pixel"):
         triangulate([c, c], [[1.0, 2.0]])
+
+
+@pytest.mark.parametrize("n", [2, 3])
+@pytest.mark.parametrize("distortion", [False, True])
+def test_triangulate_many_equals_triangulate(n: int, distortion: bool) -> None:
+    rng = np.random.default_rng(200 + n)
+    cams = list(_random_rig(rng, n, distortion).cameras)
+    X = _points(rng, 30)
+    uv = np.stack([c.project(X) for c in cams], axis=1) + rng.normal(0, 0.7, (30, n, 2))
+    many = triangulate_many(cams, uv)
+    assert len(many) == 30 and triangulate_many(cams, uv[:0]) == []
+    # the same steps summed in another order: at convergence a last step of ~1e-11 m can be
+    # taken by one and refused by the other (the cost then differs by rounding only)
+    for tri, pix in zip(many, uv, strict=True):
+        one = triangulate(cams, pix)
+        assert np.linalg.norm(tri.position - one.position) < 1e-9
+        assert np.allclose(tri.residuals_px, one.residuals_px, atol=1e-6)
+        assert abs(tri.rms_px - one.rms_px) < 1e-6
+        assert abs(tri.iterations - one.iterations) <= 1

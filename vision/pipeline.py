@@ -19,7 +19,7 @@ from vision.errors import VisionError
 from vision.match import AlignParams, Match, get_matcher, refine_match
 from vision.segment import SEGMENTERS, Region, Segmentation, U8Array, segment_litchi_views
 from vision.shape import BloomFit, BloomFitParams, fit_bloom
-from vision.triangulate import triangulate
+from vision.triangulate import Triangulation, triangulate_many
 
 # The default matching method per crop, for a stereo pair and for three or more cameras: the
 # best as measured on rendered scenes (recall, precision, 3D error; docs/vision.md,
@@ -215,12 +215,20 @@ def run_pipeline(
         matches = tuple(refine_match(rig, segs, mt, align) for mt in matches)
     t2 = time.perf_counter()
     min_agreement = MIN_AGREEMENT[crop] if p.min_agreement is None else p.min_agreement
+    kept = [mt for mt in matches if not (p.align and mt.agreement < min_agreement)]
+    # triangulate the matches of each camera set at once (vectorised over the matches)
+    groups: dict[tuple[int, ...], list[int]] = {}
+    for k, mt in enumerate(kept):
+        groups.setdefault(mt.cameras, []).append(k)
+    tris: list[Triangulation | None] = [None] * len(kept)
+    for cam_ids, ks in groups.items():
+        pix = np.stack([kept[k].pixels for k in ks])
+        for k, one in zip(ks, triangulate_many([rig[c] for c in cam_ids], pix), strict=True):
+            tris[k] = one
     targets = []
-    for mt in matches:
-        if p.align and mt.agreement < min_agreement:
-            continue
+    for mt, tri in zip(kept, tris, strict=True):
+        assert tri is not None
         cams = [rig[c] for c in mt.cameras]
-        tri = triangulate(cams, mt.pixels)
         if not np.all(np.isfinite(tri.position)) or tri.rms_px > p.max_reprojection_px:
             continue
         depths = np.array([c.depth(tri.position[None])[0] for c in cams])

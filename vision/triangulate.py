@@ -155,3 +155,83 @@ def triangulate(
     uv = _ideal(cameras, pixels)
     X0 = _dlt(cameras, uv)
     return _refine(cameras, uv, X0, max_iterations, 1e-9)
+
+
+def triangulate_many(
+    cameras: Sequence[Camera], pixels: npt.ArrayLike, max_iterations: int = 10
+) -> list[Triangulation]:
+    """`triangulate` of N points seen by the same n >= 2 cameras, vectorised over the points.
+
+    The same computation point by point (DLT, then Gauss-Newton with the same stopping rules);
+    the sums run in a different order, so the points agree with `triangulate` to rounding
+    (~1e-15 relative). A point at infinity gets a NaN position instead of raising.
+
+    Args:
+        cameras: The n cameras that see every point.
+        pixels: (N, n, 2) measured pixels [px].
+        max_iterations: Gauss-Newton iteration cap.
+    """
+    uv = np.asarray(pixels, dtype=np.float64).reshape(-1, len(cameras), 2)
+    N, n = uv.shape[:2]
+    if n < 2:
+        raise VisionError("triangulate: needs at least two cameras")
+    if N == 0:
+        return []
+    uv = uv.copy()
+    for i, cam in enumerate(cameras):
+        if cam.has_distortion:
+            uv[:, i] = cam.undistort_pixels(uv[:, i])
+    # DLT: the rows of each point's system (N, 2n, 4), each camera's rows normalised as in _dlt
+    P = np.stack([cam.P / np.linalg.norm(cam.K[0, 0]) for cam in cameras])  # (n, 3, 4)
+    A = np.empty((N, 2 * n, 4))
+    A[:, 0::2] = uv[..., 0:1] * P[None, :, 2] - P[None, :, 0]
+    A[:, 1::2] = uv[..., 1:2] * P[None, :, 2] - P[None, :, 1]
+    _, _, vt = np.linalg.svd(A)
+    Xh = vt[:, -1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        X = np.where(np.abs(Xh[:, 3:4]) < 1e-12, np.nan, Xh[:, :3] / Xh[:, 3:4])
+    R = np.stack([cam.R for cam in cameras])  # (n, 3, 3)
+    t = np.stack([cam.t for cam in cameras])  # (n, 3)
+    K = np.stack([cam.K for cam in cameras])  # (n, 3, 3)
+
+    def res_jac(X: FloatArray, uv: FloatArray) -> tuple[FloatArray, FloatArray]:
+        Xc = np.einsum("cij,pj->pci", R, X) + t[None]  # (N, n, 3)
+        z = np.where(np.abs(Xc[..., 2]) > 1e-9, Xc[..., 2], 1e-9)
+        x, y = Xc[..., 0] / z, Xc[..., 1] / z
+        r = np.empty((len(X), n, 2))
+        r[..., 0] = K[:, 0, 0] * x + K[:, 0, 1] * y + K[:, 0, 2] - uv[..., 0]
+        r[..., 1] = K[:, 1, 1] * y + K[:, 1, 2] - uv[..., 1]
+        iz = 1 / z
+        dx = np.stack([iz, np.zeros_like(z), -x * iz], -1)
+        dy = np.stack([np.zeros_like(z), iz, -y * iz], -1)
+        J = np.empty((len(X), n, 2, 3))
+        J[..., 0, :] = np.einsum(
+            "pck,ckj->pcj", K[None, :, 0, 0, None] * dx + K[None, :, 0, 1, None] * dy, R
+        )
+        J[..., 1, :] = np.einsum("pck,ckj->pcj", K[None, :, 1, 1, None] * dy, R)
+        return r.reshape(len(X), 2 * n), J.reshape(len(X), 2 * n, 3)
+
+    r, J = res_jac(X, uv)
+    cost = np.einsum("pk,pk->p", r, r)
+    it = np.zeros(N, int)
+    active = np.all(np.isfinite(X), axis=1)
+    eye = 1e-12 * np.eye(3)
+    for k in range(1, max_iterations + 1):
+        idx = np.nonzero(active)[0]
+        if len(idx) == 0:
+            break
+        it[idx] = k
+        Ja, ra = J[idx], r[idx]
+        JTJ = np.einsum("pki,pkj->pij", Ja, Ja) + eye
+        step = -np.linalg.solve(JTJ, np.einsum("pki,pk->pi", Ja, ra)[..., None])[..., 0]
+        Xn = X[idx] + step
+        rn, Jn = res_jac(Xn, uv[idx])
+        cn = np.einsum("pk,pk->p", rn, rn)
+        better = ~(cn > cost[idx])  # no progress: keep the better point and stop
+        up = idx[better]
+        X[up], r[up], J[up], cost[up] = Xn[better], rn[better], Jn[better], cn[better]
+        done = ~better | (np.linalg.norm(step, axis=1) < 1e-9)
+        active[idx[done]] = False
+    res = np.hypot(r[:, 0::2], r[:, 1::2])
+    rms = np.sqrt(np.mean(res**2, axis=1))
+    return [Triangulation(X[i].copy(), res[i].copy(), float(rms[i]), int(it[i])) for i in range(N)]
