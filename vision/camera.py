@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -93,14 +94,16 @@ class Camera:
         """Optical centre in the world frame [m]."""
         return np.asarray(-self.R.T @ self.t)
 
-    @property
+    @cached_property
     def P(self) -> FloatArray:
-        """(3, 4) projection matrix K [R | t] (ignores distortion)."""
-        return np.asarray(self.K @ np.hstack([self.R, self.t[:, None]]))
+        """(3, 4) projection matrix K [R | t] (ignores distortion; read-only, computed once)."""
+        P = np.asarray(self.K @ np.hstack([self.R, self.t[:, None]]))
+        P.flags.writeable = False
+        return P
 
-    @property
+    @cached_property
     def has_distortion(self) -> bool:
-        """Whether any distortion coefficient is non-zero."""
+        """Whether any distortion coefficient is non-zero (dist is read-only: computed once)."""
         return bool(np.any(self.dist != 0.0))
 
     def to_camera(self, X_world: npt.ArrayLike) -> FloatArray:

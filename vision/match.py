@@ -144,21 +144,18 @@ def epipolar_segments(
     candidate off the segment would lie nearer than `near_m` or farther than `far_m` from a.
     """
     pts = np.atleast_2d(np.asarray(uv_a, dtype=np.float64))
-    near = cam_a.back_project_depth(pts, depth.near_m)
-    far = cam_a.back_project_depth(pts, depth.far_m)
+    n = pts.shape[0]
+    # both ends at once: a's rays at the near and the far depth (`Camera.back_project_depth`)
+    xn = cam_a.normalize(pts)
+    z_a = np.repeat(np.array([depth.near_m, depth.far_m]), n)[:, None]
+    X = (np.hstack([np.vstack([xn, xn]) * z_a, z_a]) - cam_a.t) @ cam_a.R
     # project without distortion (ideal pixels of b)
-    out = []
-    for X in (near, far):
-        Xc = cam_b.to_camera(X)
-        z = np.maximum(Xc[:, 2], 1e-6)  # a point behind b: clamp onto the image plane's horizon
-        xn = Xc[:, :2] / z[:, None]
-        K = cam_b.K
-        out.append(
-            np.stack(
-                [K[0, 0] * xn[:, 0] + K[0, 1] * xn[:, 1] + K[0, 2], K[1, 1] * xn[:, 1] + K[1, 2]], 1
-            )
-        )
-    return out[0], out[1]
+    Xc = X @ cam_b.R.T + cam_b.t
+    z = np.maximum(Xc[:, 2], 1e-6)  # a point behind b: clamp onto the image plane's horizon
+    xb, yb = Xc[:, 0] / z, Xc[:, 1] / z
+    K = cam_b.K
+    uv = np.stack([K[0, 0] * xb + K[0, 1] * yb + K[0, 2], K[1, 1] * yb + K[1, 2]], 1)
+    return uv[:n], uv[n:]
 
 
 def segment_distances(p0: FloatArray, p1: FloatArray, uv_b: FloatArray) -> FloatArray:
@@ -769,24 +766,32 @@ class EdgeParams:
     side_gap_px: float = 2.5
 
 
-def _line_ends(
+def _line_profile(
     soft: npt.NDArray[np.float32],
     origin: FloatArray,
     base: FloatArray,
     e: FloatArray,
     s: FloatArray,
-) -> tuple[FloatArray, FloatArray]:
-    """First and last 0.5-crossings (T,), (T,) along e of a soft mask on lines base[t] + s e."""
+) -> npt.NDArray[np.float32]:
+    """A soft mask sampled (T, S) on the lines base[t] + s e (bilinear, zero outside)."""
     b = (base - origin).astype(np.float32)
     s32, e32 = s.astype(np.float32), e.astype(np.float32)
-    prof = cv2.remap(
-        soft,
-        b[:, 0:1] + s32[None] * e32[0],
-        b[:, 1:2] + s32[None] * e32[1],
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT,
-        borderValue=0,
+    return np.asarray(
+        cv2.remap(
+            soft,
+            b[:, 0:1] + s32[None] * e32[0],
+            b[:, 1:2] + s32[None] * e32[1],
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        ),
+        dtype=np.float32,
     )
+
+
+def _profile_ends(prof: npt.NDArray[np.float32], s: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """First and last 0.5-crossings (T,), (T,) along the rows of profiles (T, S) sampled at s
+    (NaN where a row has none inside the sampled span)."""
     above = prof >= 0.5
     T, S = prof.shape
     has = above.any(axis=1)
@@ -804,6 +809,13 @@ def _line_ends(
     a, b = prof[rows[ok], j], prof[rows[ok], j + 1]
     hi[ok] = s[j] + (a - 0.5) / np.maximum(a - b, 1e-6) * (s[j + 1] - s[j])
     return lo, hi
+
+
+def _median(x: FloatArray) -> float:
+    """np.median of a non-empty 1-D array without NaN (the same value, less overhead)."""
+    v = np.sort(x)
+    k = len(v) // 2
+    return float(v[k]) if len(v) % 2 else float((v[k - 1] + v[k]) / 2.0)
 
 
 def edge_pixel(
@@ -837,41 +849,41 @@ def edge_pixel(
     if len(t) == 0:
         return None
     pad = int(np.ceil(3 * p.blur_px)) + 1
-    out = []
-    bases = (ra.centroid[None] + t[:, None] * n[None], q0[None] + t[:, None] * n[None])
-    ends = []
-    for r, base, cam in ((ra, bases[0], cam_a), (rb, bases[1], cam_b)):
-        soft = _soft_mask(r, pad, p.blur_px)
-        origin = np.array(r.bbox[:2], float) - pad
-        lo, hi = _line_ends(soft, origin, base, e, s)
-        x = np.stack((lo, hi))  # (2, T): near-side and far-side ends
-        fin = np.isfinite(x)
-        xf = np.where(fin, x, 1e6)
-        pts = base[None] + np.where(fin, x, 0.0)[..., None] * e
-        inside = (
-            (pts[..., 0] >= p.border_px)
-            & (pts[..., 0] <= cam.width - 1 - p.border_px)
-            & (pts[..., 1] >= p.border_px)
-            & (pts[..., 1] <= cam.height - 1 - p.border_px)
-        )
-        # change to the neighbouring lines (both sides): small where the end is steep
-        if x.shape[1] > 1:
-            d = np.abs(np.diff(xf, axis=1))
-            slope = np.maximum(np.concatenate((d, d[:, -1:]), 1), np.concatenate((d[:, :1], d), 1))
-        else:
-            slope = xf
-        good = fin & inside & (slope < p.max_slope)
-        ends.append((lo, hi, good))
-    (lo_a, hi_a, g_a), (lo_b, hi_b, g_b) = ends
-    for xa, xb, ga, gb in ((lo_a, lo_b, g_a[0], g_b[0]), (hi_a, hi_b, g_a[1], g_b[1])):
-        ok = ga & gb
-        out.append((xb - xa)[ok])
+    T = len(t)
+    bases = np.stack((ra.centroid[None] + t[:, None] * n[None], q0[None] + t[:, None] * n[None]))
+    # both regions' profiles in one (2T, S) array: one pass of the end and slope tests
+    prof = np.concatenate(
+        [
+            _line_profile(
+                _soft_mask(r, pad, p.blur_px), np.array(r.bbox[:2], float) - pad, base, e, s
+            )
+            for r, base in ((ra, bases[0]), (rb, bases[1]))
+        ]
+    )
+    lo, hi = _profile_ends(prof, s)
+    x = np.stack((lo.reshape(2, T), hi.reshape(2, T)), axis=1)  # (region, near/far side, T)
+    fin = np.isfinite(x)
+    xf = np.where(fin, x, 1e6)
+    pts = bases[:, None] + np.where(fin, x, 0.0)[..., None] * e  # (2, 2, T, 2)
+    wh = np.array([[cam_a.width, cam_a.height], [cam_b.width, cam_b.height]], float)
+    lim = (wh - 1 - p.border_px)[:, None, None, :]
+    inside = np.all((pts >= p.border_px) & (pts <= lim), axis=-1)
+    # change to the neighbouring lines (both sides): small where the end is steep
+    if T > 1:
+        d = np.abs(np.diff(xf, axis=2))
+        slope = np.maximum(np.concatenate((d, d[..., -1:]), 2), np.concatenate((d[..., :1], d), 2))
+    else:
+        slope = xf
+    good = fin & inside & (slope < p.max_slope)
+    ok = good[0] & good[1]  # (side, T): usable in both views
+    shifts = x[1] - x[0]
+    out = [shifts[0][ok[0]], shifts[1][ok[1]]]
     near_side, far_side = out
     if len(near_side) + len(far_side) < 2 * p.min_samples:
         return None
-    shift = float(np.median(np.concatenate(out)))
+    shift = _median(np.concatenate(out))
     if len(near_side) >= p.min_samples and len(far_side) >= p.min_samples:
-        m_lo, m_hi = float(np.median(near_side)), float(np.median(far_side))
+        m_lo, m_hi = _median(near_side), _median(far_side)
         if abs(m_lo - m_hi) > p.side_gap_px:
             shift = max(m_lo, m_hi)  # an occluder's end is nearer: smaller shift along e
     return np.asarray(q0 + shift * e, dtype=np.float64)
