@@ -593,6 +593,36 @@ def _soft_mask(r: Region, pad: int, sigma: float) -> npt.NDArray[np.float32]:
     return np.asarray(cv2.GaussianBlur(m, (0, 0), sigma) if sigma > 0 else m, dtype=np.float32)
 
 
+def _epipolar_direction(
+    cam_a: Camera, cam_b: Camera, uv_a: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """The epipolar line in b's measured pixels of a's measured pixel uv_a: the point p0 of a's
+    ray at 0.05 m and the unit direction e towards 50 m (the lines of the alignment).
+
+    Without distortion, the ray's camera-b points are z (R_b R_a^T K_a^-1 [u, v, 1]) + c in one
+    small product (the same points as `epipolar_segments`, to rounding).
+    """
+    near, far = 0.05, 50.0
+    if cam_a.has_distortion or cam_b.has_distortion:
+        ua = _ideal(cam_a, np.asarray(uv_a, float)[None])
+        q0, q1 = epipolar_segments(cam_a, cam_b, ua, DepthRange(near, far))
+        p0, p1 = _distort(cam_b, q0)[0], _distort(cam_b, q1)[0]
+    else:
+        Ka, Kb = cam_a.K, cam_b.K
+        y = (float(uv_a[1]) - Ka[1, 2]) / Ka[1, 1]
+        x = (float(uv_a[0]) - Ka[0, 2] - Ka[0, 1] * y) / Ka[0, 0]
+        M = cam_b.R @ cam_a.R.T
+        m = M @ np.array([x, y, 1.0])
+        c = cam_b.t - M @ cam_a.t
+        Xc = np.array([near, far])[:, None] * m[None] + c[None]  # (2, 3) in b's frame
+        z = np.maximum(Xc[:, 2], 1e-6)  # behind b: clamped onto the horizon, as there
+        xb, yb = Xc[:, 0] / z, Xc[:, 1] / z
+        uv = np.stack([Kb[0, 0] * xb + Kb[0, 1] * yb + Kb[0, 2], Kb[1, 1] * yb + Kb[1, 2]], 1)
+        p0, p1 = uv[0], uv[1]
+    d = p1 - p0
+    return p0, d / max(float(np.hypot(d[0], d[1])), 1e-12)
+
+
 def align_pixel(
     cam_a: Camera, cam_b: Camera, ra: Region, rb: Region, p: AlignParams | None = None
 ) -> tuple[FloatArray, float]:
@@ -614,10 +644,7 @@ def align_pixel(
     pad_a = int(np.ceil(3 * p.blur_px))
     # a's centroid relative to the top-left of its (padded) soft mask
     ca_local = ra.centroid - np.array(ra.bbox[:2], float) + pad_a
-    ua = _ideal(cam_a, ra.centroid[None])
-    p0, p1 = epipolar_segments(cam_a, cam_b, ua, DepthRange(0.05, 50.0))
-    p0, p1 = _distort(cam_b, p0)[0], _distort(cam_b, p1)[0]
-    e = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-12)
+    p0, e = _epipolar_direction(cam_a, cam_b, ra.centroid)
     # the point of the line nearest b's centroid is the search centre
     q0 = p0 + e * float((rb.centroid - p0) @ e)
     s = np.arange(-search, search + 1e-9, p.step_px)
@@ -827,10 +854,7 @@ def edge_pixel(
     both images (cameras of a rig are near-parallel). Returns None when too few usable ends.
     """
     p = p or EdgeParams()
-    ua = _ideal(cam_a, ra.centroid[None])
-    p0, p1 = epipolar_segments(cam_a, cam_b, ua, DepthRange(0.05, 50.0))
-    p0, p1 = _distort(cam_b, p0)[0], _distort(cam_b, p1)[0]
-    e = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-12)  # towards larger depth
+    p0, e = _epipolar_direction(cam_a, cam_b, ra.centroid)  # e: towards larger depth
     n = np.array([-e[1], e[0]])
     q0 = p0 + e * float((rb.centroid - p0) @ e)
     # the lines and their sampling cover both regions' boxes (in line coordinates)

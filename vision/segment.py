@@ -668,8 +668,8 @@ def _split_discs(mask: U8Array, p: LitchiParams) -> list[BoolArray]:
     for k, (cx, cy, cr) in enumerate(centres):
         power = (ay[:, None] - cy) ** 2 + (ax[None, :] - cx) ** 2 - cr * cr
         closer = power < best
-        best[closer] = power[closer]
-        owner[closer] = k
+        np.copyto(best, power, where=closer)
+        np.copyto(owner, k, where=closer)
     owner[mask == 0] = 255
     parts = [owner == k for k in range(len(centres))]
     return [pm for pm in parts if pm.any()]
