@@ -219,32 +219,38 @@ def _check_image(image: npt.NDArray[Any]) -> U8Array:
 _CCL = cv2.CCL_GRANA
 
 
-def _peaks(dist: npt.NDArray[np.float32], m: BoolArray, above: float) -> int:
-    """Connected groups of 3x3 local maxima of dist inside m higher than `above`.
+def _peaks(d: npt.NDArray[np.float32], above: float) -> int:
+    """Connected groups of 3x3 local maxima higher than `above` of a distance map d (float32)
+    zeroed outside a mask m.
 
     Every component of {dist > k} inside m holds one such group at least (its highest pixel):
     fewer than two groups above k + min_depth, and no erosion level splits m.
     """
-    d = np.where(m, dist, 0.0).astype(np.float32)
-    loc = ((d >= cv2.dilate(d, np.ones((3, 3), np.uint8))) & (d >= above)).astype(np.uint8)
-    return int(cv2.connectedComponentsWithAlgorithm(loc, 8, cv2.CV_32S, _CCL)[0]) - 1
+    loc = (d >= cv2.dilate(d, _K3)) & (d >= above)
+    return int(cv2.connectedComponentsWithAlgorithm(loc.view(np.uint8), 8, cv2.CV_32S, _CCL)[0]) - 1
+
+
+_K3 = np.ones((3, 3), np.uint8)
 
 
 def _split_markers(mask: U8Array, dist: npt.NDArray[np.float32], p: SplitParams) -> list[BoolArray]:
     """Parts of one connected mask that survive repeated erosion as separate blobs."""
     out: list[BoolArray] = []
     stack: list[tuple[BoolArray, float]] = [(mask > 0, 0.0)]
+    zero = np.float32(0.0)
     while stack:
         m, level = stack.pop()
-        dmax = float(dist[m].max()) if m.any() else 0.0
+        # dist inside m, 0 outside (dist >= 0; the levels k >= 1 so dm > k is dist > k inside m)
+        dm = np.where(m, dist, zero)
+        dmax = float(dm.max())
         found = False
         k = level + 1.0
         n_levels = 0
-        if _peaks(dist, m, k + p.min_depth_px) < 2:
+        if _peaks(dm, k + p.min_depth_px) < 2:
             k = np.inf  # a single peak: no level splits m
         while k < dmax - p.min_depth_px and n_levels < p.max_levels:
             n_levels += 1
-            sub = ((dist > k) & m).astype(np.uint8)
+            sub = (dm > k).view(np.uint8)
             n, lab = cv2.connectedComponentsWithAlgorithm(sub, 8, cv2.CV_32S, _CCL)
             if n > 2:
                 parts = []
@@ -307,14 +313,17 @@ def regions_from_mask(
         crop = (lab[y : y + h, x : x + w] == j).astype(np.uint8)
         parts = _split_component(crop, split) if area >= 2 * min_area else [crop > 0]
         for pm in parts:
-            a = int(pm.sum())
+            u8 = np.ascontiguousarray(pm).view(np.uint8)
+            # pixel count and coordinate sums (exact integers in double): the mean of the
+            # pixel coordinates, as np.nonzero + mean gave, in one pass
+            mo = cv2.moments(u8, binaryImage=True)
+            a = int(mo["m00"])
             if a < min_area:
                 continue
-            ys, xs = np.nonzero(pm)
-            x0, y0 = int(xs.min()), int(ys.min())
-            x1, y1 = int(xs.max()) + 1, int(ys.max()) + 1
+            x0, y0, bw, bh = cv2.boundingRect(u8)
+            x1, y1 = x0 + bw, y0 + bh
             r = Region(
-                centroid=np.array([xs.mean() + x, ys.mean() + y]),
+                centroid=np.array([mo["m10"] / mo["m00"] + x, mo["m01"] / mo["m00"] + y]),
                 bbox=(x + x0, y + y0, x + x1, y + y1),
                 area=a,
                 mask=pm[y0:y1, x0:x1].copy(),
