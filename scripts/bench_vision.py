@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import statistics
 import sys
 import time
@@ -272,8 +273,17 @@ def bench_fruit2d(dirs: list[Path]) -> None:
     )
 
 
+def one_thread_blas(argv: list[str] | None) -> None:
+    """Re-run this script with OpenBLAS / OpenMP / MKL limited to one thread (read when numpy
+    loads, so the process restarts once); nothing when already so or when called with argv."""
+    if argv is None and os.environ.get("OPENBLAS_NUM_THREADS") != "1":
+        os.environ.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        os.execv(sys.executable, [sys.executable, *sys.argv])
+
+
 def bench_timing(d: Path, repeat: int) -> None:
-    """Median localize time per method on one scene, one thread."""
+    """Median localize time per method on one scene, one thread (OpenCV; numpy's BLAS through
+    `one_thread_blas` when run as a script)."""
     cv2.setNumThreads(1)
     rig, images, _, crop = load_scene(d)
     for m in ("epipolar", "ncc", "multi"):
@@ -322,6 +332,7 @@ def main(argv: list[str] | None = None) -> int:
     elif a.what == "fruit2d":
         bench_fruit2d(a.dirs)
     else:
+        one_thread_blas(argv)
         bench_timing(a.dir, a.repeat)
     return 0
 
