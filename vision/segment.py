@@ -696,6 +696,17 @@ def _mean_at(value: U8Array, mask: BoolArray, x0: int, y0: int, f: int) -> float
     return float(cv2.mean(v, sub.astype(np.uint8))[0])
 
 
+def _median_u8(value: U8Array, mask: U8Array) -> float:
+    """np.median of the uint8 values where mask != 0 (non-empty), from their histogram: the
+    same value (the middle one, or the mean of the two middle ones), without sorting."""
+    hist = cv2.calcHist([value], [0], mask, [256], [0, 256]).ravel()
+    cum = np.cumsum(hist)
+    n = int(cum[-1])
+    lo = int(np.searchsorted(cum, (n - 1) // 2, side="right"))  # value of rank (n - 1) // 2
+    hi = int(np.searchsorted(cum, n // 2, side="right"))  # value of rank n // 2
+    return (lo + hi) / 2.0
+
+
 def _litchi_regions(
     small: U8Array, value: U8Array, f: int, shape: tuple[int, int], p: LitchiParams
 ) -> list[Region]:
@@ -712,7 +723,7 @@ def _litchi_regions(
     fg = small > 0
     dark = None
     if p.min_rel_brightness > 0 and fg.any():
-        dark = p.min_rel_brightness * float(np.median(value[fg]))
+        dark = p.min_rel_brightness * _median_u8(value, small)
     min_area = max(p.split.min_area_px, int(p.split.min_area_frac * shape[0] * shape[1]))
     # the inscribed radius of each component at 1/f, and the image's fruit scale (the largest)
     dist = np.asarray(cv2.distanceTransform(small, cv2.DIST_L2, 3), np.float32)
