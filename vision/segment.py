@@ -719,7 +719,7 @@ def _litchi_regions(
     normalisation lifts dark areas up to 6x, and there noise and coloured stray light (purple
     LEDs on leaves and hairs) pass for red.
     """
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(small, connectivity=8)
+    n, lab, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(small, 8, cv2.CV_32S, _CCL)
     fg = small > 0
     dark = None
     if p.min_rel_brightness > 0 and fg.any():
