@@ -421,16 +421,27 @@ def _kmeans(X: FloatArray, k: int, iterations: int, seeds: FloatArray | None = N
     X32 = np.ascontiguousarray(X, dtype=np.float32)
     n = X32.shape[0]
     k = min(k, n)
-    centres = [X32[int(np.argmin(np.sum((X32 - X32.mean(0)) ** 2, axis=1)))]]
+    cols = [np.ascontiguousarray(X32[:, i]) for i in range(X32.shape[1])]
+
+    def sq_dist(c: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+        # sum over the columns left to right, as np.sum(..., axis=1) adds a row's few elements
+        acc = (cols[0] - c[0]) ** 2
+        for i in range(1, len(cols)):
+            acc += (cols[i] - c[i]) ** 2
+        return acc
+
+    centres = [X32[int(np.argmin(sq_dist(X32.mean(0))))]]
     if seeds is not None:
         centres.extend(np.atleast_2d(seeds).astype(np.float32)[: max(0, k - 1)])
-    d2 = np.min([np.sum((X32 - c) ** 2, axis=1) for c in centres], axis=0)
+    d2 = sq_dist(centres[0])
+    for c in centres[1:]:
+        np.minimum(d2, sq_dist(c), out=d2)
     j98 = int(0.98 * (n - 1))
     for _ in range(len(centres), k):
         # the farthest points are outliers (glare, noise): take the 98th percentile of distance
         idx = int(np.argpartition(d2, j98)[j98])
         centres.append(X32[idx])
-        d2 = np.minimum(d2, np.sum((X32 - X32[idx]) ** 2, axis=1))
+        d2 = np.minimum(d2, sq_dist(X32[idx]))
     C = np.array(centres, dtype=np.float32)
     if iterations <= 0:
         return C.astype(np.float64)
