@@ -179,17 +179,18 @@ def _line_coord(p0: FloatArray, p1: FloatArray, uv_b: FloatArray) -> FloatArray:
 
 def shape_overlap(ra: Region, rb: Region) -> float:
     """Intersection over union of two region masks laid with their centroids on each other."""
-    ca = ra.centroid - np.array(ra.bbox[:2])
-    cb = rb.centroid - np.array(rb.bbox[:2])
-    off = np.rint(cb - ca).astype(int)  # position of a's mask origin in b's mask frame
+    # in Python floats (the same double arithmetic; round() is np.rint's half-to-even)
+    (cax, cay), (cbx, cby) = ra.centroid.tolist(), rb.centroid.tolist()
+    ox = round((cbx - rb.bbox[0]) - (cax - ra.bbox[0]))  # a's mask origin in b's mask frame
+    oy = round((cby - rb.bbox[1]) - (cay - ra.bbox[1]))
     ha, wa = ra.mask.shape
     hb, wb = rb.mask.shape
-    x0, y0 = max(0, off[0]), max(0, off[1])
-    x1, y1 = min(wb, off[0] + wa), min(hb, off[1] + ha)
+    x0, y0 = max(0, ox), max(0, oy)
+    x1, y1 = min(wb, ox + wa), min(hb, oy + ha)
     inter = 0
     if x1 > x0 and y1 > y0:
         sub_b = rb.mask[y0:y1, x0:x1]
-        sub_a = ra.mask[y0 - off[1] : y1 - off[1], x0 - off[0] : x1 - off[0]]
+        sub_a = ra.mask[y0 - oy : y1 - oy, x0 - ox : x1 - ox]
         inter = int(np.count_nonzero(sub_a & sub_b))
     union = ra.area + rb.area - inter
     return inter / union if union > 0 else 0.0
