@@ -19,6 +19,7 @@ Pixels in a `Match` are measured (distorted) pixels; epipolar geometry is evalua
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -641,8 +642,8 @@ def align_pixel(
     p = p or AlignParams()
     R = max(ra.radius, rb.radius)
     search = max(2.0, p.search_radius_frac * R)
-    ta = _soft_mask(ra, int(np.ceil(3 * p.blur_px)), p.blur_px)
     pad_a = int(np.ceil(3 * p.blur_px))
+    ta = _soft_mask(ra, pad_a, p.blur_px)
     # a's centroid relative to the top-left of its (padded) soft mask
     ca_local = ra.centroid - np.array(ra.bbox[:2], float) + pad_a
     p0, e = _epipolar_direction(cam_a, cam_b, ra.centroid)
@@ -651,12 +652,14 @@ def align_pixel(
     s = np.arange(-search, search + 1e-9, p.step_px)
     q = q0[None] + s[:, None] * e[None]
     tl_glob = q - ca_local[None]  # a's mask top-left in b's image coordinates
-    org = np.floor(tl_glob.min(0)).astype(int) - 1
-    top = np.ceil(tl_glob.max(0)).astype(int) + 1
-    ch, cw = int(top[1] - org[1]) + ta.shape[0], int(top[0] - org[0]) + ta.shape[1]
+    lo_x, lo_y = tl_glob.min(0).tolist()
+    hi_x, hi_y = tl_glob.max(0).tolist()
+    ox, oy = math.floor(lo_x) - 1, math.floor(lo_y) - 1  # the canvas origin in b's image
+    ch = math.ceil(hi_y) + 1 - oy + ta.shape[0]
+    cw = math.ceil(hi_x) + 1 - ox + ta.shape[1]
     canvas = np.zeros((ch, cw), np.float32)
     tb = _soft_mask(rb, pad_a, p.blur_px)
-    bx, by = rb.bbox[0] - pad_a - org[0], rb.bbox[1] - pad_a - org[1]  # tb's origin in canvas
+    bx, by = rb.bbox[0] - pad_a - ox, rb.bbox[1] - pad_a - oy  # tb's origin in canvas
     x0, y0 = max(0, bx), max(0, by)
     x1, y1 = min(cw, bx + tb.shape[1]), min(ch, by + tb.shape[0])
     if x1 <= x0 or y1 <= y0:
@@ -665,19 +668,15 @@ def align_pixel(
     # normalised correlation of the soft masks (measured better than the plain overlap on the
     # rendered scenes: docs/vision.md)
     corr = cv2.matchTemplate(canvas, ta, cv2.TM_CCORR_NORMED)
-    tl = tl_glob - org[None]
-    ok = (
-        (tl[:, 0] >= 0)
-        & (tl[:, 1] >= 0)
-        & (tl[:, 0] <= corr.shape[1] - 1)
-        & (tl[:, 1] <= corr.shape[0] - 1)
-    )
+    tl = tl_glob - np.array([ox, oy], float)
+    tx, ty = tl[:, 0], tl[:, 1]
+    ok = (tx >= 0) & (ty >= 0) & (tx <= corr.shape[1] - 1) & (ty <= corr.shape[0] - 1)
     if not ok.any():
         return np.asarray(rb.centroid, dtype=np.float64), 0.0
     vals = cv2.remap(
         corr,
-        tl[:, 0].astype(np.float32)[None],
-        tl[:, 1].astype(np.float32)[None],
+        tx.astype(np.float32)[None],
+        ty.astype(np.float32)[None],
         cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=0,
@@ -685,6 +684,7 @@ def align_pixel(
     vals = np.where(ok, vals, -1.0)
     k = int(np.argmax(vals))
     dk = 0.0
+    # (float32 arithmetic on the correlation samples, as they come)
     if 0 < k < len(vals) - 1 and min(vals[k - 1], vals[k + 1]) > -0.5:
         den = vals[k - 1] - 2 * vals[k] + vals[k + 1]
         if den < 0:
