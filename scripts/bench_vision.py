@@ -293,7 +293,13 @@ def bench_timing(d: Path, repeat: int) -> None:
             for k, v in loc.timing_ms.items():
                 ts.setdefault(k, []).append(v)
         med = {k: statistics.median(v) for k, v in ts.items()}
-        print(f"{crop} {m:9s} " + "  ".join(f"{k} {v:.2f} ms" for k, v in med.items()))
+        best = {k: min(v) for k, v in ts.items()}  # less sensitive to the machine's load
+        print(
+            f"{crop} {m:9s} "
+            + "  ".join(f"{k} {v:.2f} ms" for k, v in med.items())
+            + "  | best: "
+            + "  ".join(f"{k} {v:.2f}" for k, v in best.items())
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
