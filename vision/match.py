@@ -19,6 +19,7 @@ Pixels in a `Match` are measured (distorted) pixels; epipolar geometry is evalua
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -144,21 +145,18 @@ def epipolar_segments(
     candidate off the segment would lie nearer than `near_m` or farther than `far_m` from a.
     """
     pts = np.atleast_2d(np.asarray(uv_a, dtype=np.float64))
-    near = cam_a.back_project_depth(pts, depth.near_m)
-    far = cam_a.back_project_depth(pts, depth.far_m)
+    n = pts.shape[0]
+    # both ends at once: a's rays at the near and the far depth (`Camera.back_project_depth`)
+    xn = cam_a.normalize(pts)
+    z_a = np.repeat(np.array([depth.near_m, depth.far_m]), n)[:, None]
+    X = (np.hstack([np.vstack([xn, xn]) * z_a, z_a]) - cam_a.t) @ cam_a.R
     # project without distortion (ideal pixels of b)
-    out = []
-    for X in (near, far):
-        Xc = cam_b.to_camera(X)
-        z = np.maximum(Xc[:, 2], 1e-6)  # a point behind b: clamp onto the image plane's horizon
-        xn = Xc[:, :2] / z[:, None]
-        K = cam_b.K
-        out.append(
-            np.stack(
-                [K[0, 0] * xn[:, 0] + K[0, 1] * xn[:, 1] + K[0, 2], K[1, 1] * xn[:, 1] + K[1, 2]], 1
-            )
-        )
-    return out[0], out[1]
+    Xc = X @ cam_b.R.T + cam_b.t
+    z = np.maximum(Xc[:, 2], 1e-6)  # a point behind b: clamp onto the image plane's horizon
+    xb, yb = Xc[:, 0] / z, Xc[:, 1] / z
+    K = cam_b.K
+    uv = np.stack([K[0, 0] * xb + K[0, 1] * yb + K[0, 2], K[1, 1] * yb + K[1, 2]], 1)
+    return uv[:n], uv[n:]
 
 
 def segment_distances(p0: FloatArray, p1: FloatArray, uv_b: FloatArray) -> FloatArray:
@@ -182,17 +180,18 @@ def _line_coord(p0: FloatArray, p1: FloatArray, uv_b: FloatArray) -> FloatArray:
 
 def shape_overlap(ra: Region, rb: Region) -> float:
     """Intersection over union of two region masks laid with their centroids on each other."""
-    ca = ra.centroid - np.array(ra.bbox[:2])
-    cb = rb.centroid - np.array(rb.bbox[:2])
-    off = np.rint(cb - ca).astype(int)  # position of a's mask origin in b's mask frame
+    # in Python floats (the same double arithmetic; round() is np.rint's half-to-even)
+    (cax, cay), (cbx, cby) = ra.centroid.tolist(), rb.centroid.tolist()
+    ox = round((cbx - rb.bbox[0]) - (cax - ra.bbox[0]))  # a's mask origin in b's mask frame
+    oy = round((cby - rb.bbox[1]) - (cay - ra.bbox[1]))
     ha, wa = ra.mask.shape
     hb, wb = rb.mask.shape
-    x0, y0 = max(0, off[0]), max(0, off[1])
-    x1, y1 = min(wb, off[0] + wa), min(hb, off[1] + ha)
+    x0, y0 = max(0, ox), max(0, oy)
+    x1, y1 = min(wb, ox + wa), min(hb, oy + ha)
     inter = 0
     if x1 > x0 and y1 > y0:
         sub_b = rb.mask[y0:y1, x0:x1]
-        sub_a = ra.mask[y0 - off[1] : y1 - off[1], x0 - off[0] : x1 - off[0]]
+        sub_a = ra.mask[y0 - oy : y1 - oy, x0 - ox : x1 - ox]
         inter = int(np.count_nonzero(sub_a & sub_b))
     union = ra.area + rb.area - inter
     return inter / union if union > 0 else 0.0
@@ -596,6 +595,36 @@ def _soft_mask(r: Region, pad: int, sigma: float) -> npt.NDArray[np.float32]:
     return np.asarray(cv2.GaussianBlur(m, (0, 0), sigma) if sigma > 0 else m, dtype=np.float32)
 
 
+def _epipolar_direction(
+    cam_a: Camera, cam_b: Camera, uv_a: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """The epipolar line in b's measured pixels of a's measured pixel uv_a: the point p0 of a's
+    ray at 0.05 m and the unit direction e towards 50 m (the lines of the alignment).
+
+    Without distortion, the ray's camera-b points are z (R_b R_a^T K_a^-1 [u, v, 1]) + c in one
+    small product (the same points as `epipolar_segments`, to rounding).
+    """
+    near, far = 0.05, 50.0
+    if cam_a.has_distortion or cam_b.has_distortion:
+        ua = _ideal(cam_a, np.asarray(uv_a, float)[None])
+        q0, q1 = epipolar_segments(cam_a, cam_b, ua, DepthRange(near, far))
+        p0, p1 = _distort(cam_b, q0)[0], _distort(cam_b, q1)[0]
+    else:
+        Ka, Kb = cam_a.K, cam_b.K
+        y = (float(uv_a[1]) - Ka[1, 2]) / Ka[1, 1]
+        x = (float(uv_a[0]) - Ka[0, 2] - Ka[0, 1] * y) / Ka[0, 0]
+        M = cam_b.R @ cam_a.R.T
+        m = M @ np.array([x, y, 1.0])
+        c = cam_b.t - M @ cam_a.t
+        Xc = np.array([near, far])[:, None] * m[None] + c[None]  # (2, 3) in b's frame
+        z = np.maximum(Xc[:, 2], 1e-6)  # behind b: clamped onto the horizon, as there
+        xb, yb = Xc[:, 0] / z, Xc[:, 1] / z
+        uv = np.stack([Kb[0, 0] * xb + Kb[0, 1] * yb + Kb[0, 2], Kb[1, 1] * yb + Kb[1, 2]], 1)
+        p0, p1 = uv[0], uv[1]
+    d = p1 - p0
+    return p0, d / max(float(np.hypot(d[0], d[1])), 1e-12)
+
+
 def align_pixel(
     cam_a: Camera, cam_b: Camera, ra: Region, rb: Region, p: AlignParams | None = None
 ) -> tuple[FloatArray, float]:
@@ -613,25 +642,24 @@ def align_pixel(
     p = p or AlignParams()
     R = max(ra.radius, rb.radius)
     search = max(2.0, p.search_radius_frac * R)
-    ta = _soft_mask(ra, int(np.ceil(3 * p.blur_px)), p.blur_px)
     pad_a = int(np.ceil(3 * p.blur_px))
+    ta = _soft_mask(ra, pad_a, p.blur_px)
     # a's centroid relative to the top-left of its (padded) soft mask
     ca_local = ra.centroid - np.array(ra.bbox[:2], float) + pad_a
-    ua = _ideal(cam_a, ra.centroid[None])
-    p0, p1 = epipolar_segments(cam_a, cam_b, ua, DepthRange(0.05, 50.0))
-    p0, p1 = _distort(cam_b, p0)[0], _distort(cam_b, p1)[0]
-    e = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-12)
+    p0, e = _epipolar_direction(cam_a, cam_b, ra.centroid)
     # the point of the line nearest b's centroid is the search centre
     q0 = p0 + e * float((rb.centroid - p0) @ e)
     s = np.arange(-search, search + 1e-9, p.step_px)
     q = q0[None] + s[:, None] * e[None]
     tl_glob = q - ca_local[None]  # a's mask top-left in b's image coordinates
-    org = np.floor(tl_glob.min(0)).astype(int) - 1
-    top = np.ceil(tl_glob.max(0)).astype(int) + 1
-    ch, cw = int(top[1] - org[1]) + ta.shape[0], int(top[0] - org[0]) + ta.shape[1]
+    lo_x, lo_y = tl_glob.min(0).tolist()
+    hi_x, hi_y = tl_glob.max(0).tolist()
+    ox, oy = math.floor(lo_x) - 1, math.floor(lo_y) - 1  # the canvas origin in b's image
+    ch = math.ceil(hi_y) + 1 - oy + ta.shape[0]
+    cw = math.ceil(hi_x) + 1 - ox + ta.shape[1]
     canvas = np.zeros((ch, cw), np.float32)
     tb = _soft_mask(rb, pad_a, p.blur_px)
-    bx, by = rb.bbox[0] - pad_a - org[0], rb.bbox[1] - pad_a - org[1]  # tb's origin in canvas
+    bx, by = rb.bbox[0] - pad_a - ox, rb.bbox[1] - pad_a - oy  # tb's origin in canvas
     x0, y0 = max(0, bx), max(0, by)
     x1, y1 = min(cw, bx + tb.shape[1]), min(ch, by + tb.shape[0])
     if x1 <= x0 or y1 <= y0:
@@ -640,19 +668,15 @@ def align_pixel(
     # normalised correlation of the soft masks (measured better than the plain overlap on the
     # rendered scenes: docs/vision.md)
     corr = cv2.matchTemplate(canvas, ta, cv2.TM_CCORR_NORMED)
-    tl = tl_glob - org[None]
-    ok = (
-        (tl[:, 0] >= 0)
-        & (tl[:, 1] >= 0)
-        & (tl[:, 0] <= corr.shape[1] - 1)
-        & (tl[:, 1] <= corr.shape[0] - 1)
-    )
+    tl = tl_glob - np.array([ox, oy], float)
+    tx, ty = tl[:, 0], tl[:, 1]
+    ok = (tx >= 0) & (ty >= 0) & (tx <= corr.shape[1] - 1) & (ty <= corr.shape[0] - 1)
     if not ok.any():
         return np.asarray(rb.centroid, dtype=np.float64), 0.0
     vals = cv2.remap(
         corr,
-        tl[:, 0].astype(np.float32)[None],
-        tl[:, 1].astype(np.float32)[None],
+        tx.astype(np.float32)[None],
+        ty.astype(np.float32)[None],
         cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=0,
@@ -660,6 +684,7 @@ def align_pixel(
     vals = np.where(ok, vals, -1.0)
     k = int(np.argmax(vals))
     dk = 0.0
+    # (float32 arithmetic on the correlation samples, as they come)
     if 0 < k < len(vals) - 1 and min(vals[k - 1], vals[k + 1]) > -0.5:
         den = vals[k - 1] - 2 * vals[k] + vals[k + 1]
         if den < 0:
@@ -769,24 +794,32 @@ class EdgeParams:
     side_gap_px: float = 2.5
 
 
-def _line_ends(
+def _line_profile(
     soft: npt.NDArray[np.float32],
     origin: FloatArray,
     base: FloatArray,
     e: FloatArray,
     s: FloatArray,
-) -> tuple[FloatArray, FloatArray]:
-    """First and last 0.5-crossings (T,), (T,) along e of a soft mask on lines base[t] + s e."""
+) -> npt.NDArray[np.float32]:
+    """A soft mask sampled (T, S) on the lines base[t] + s e (bilinear, zero outside)."""
     b = (base - origin).astype(np.float32)
     s32, e32 = s.astype(np.float32), e.astype(np.float32)
-    prof = cv2.remap(
-        soft,
-        b[:, 0:1] + s32[None] * e32[0],
-        b[:, 1:2] + s32[None] * e32[1],
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT,
-        borderValue=0,
+    return np.asarray(
+        cv2.remap(
+            soft,
+            b[:, 0:1] + s32[None] * e32[0],
+            b[:, 1:2] + s32[None] * e32[1],
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        ),
+        dtype=np.float32,
     )
+
+
+def _profile_ends(prof: npt.NDArray[np.float32], s: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """First and last 0.5-crossings (T,), (T,) along the rows of profiles (T, S) sampled at s
+    (NaN where a row has none inside the sampled span)."""
     above = prof >= 0.5
     T, S = prof.shape
     has = above.any(axis=1)
@@ -806,6 +839,13 @@ def _line_ends(
     return lo, hi
 
 
+def _median(x: FloatArray) -> float:
+    """np.median of a non-empty 1-D array without NaN (the same value, less overhead)."""
+    v = np.sort(x)
+    k = len(v) // 2
+    return float(v[k]) if len(v) % 2 else float((v[k - 1] + v[k]) / 2.0)
+
+
 def edge_pixel(
     cam_a: Camera, cam_b: Camera, ra: Region, rb: Region, p: EdgeParams | None = None
 ) -> FloatArray | None:
@@ -815,10 +855,7 @@ def edge_pixel(
     both images (cameras of a rig are near-parallel). Returns None when too few usable ends.
     """
     p = p or EdgeParams()
-    ua = _ideal(cam_a, ra.centroid[None])
-    p0, p1 = epipolar_segments(cam_a, cam_b, ua, DepthRange(0.05, 50.0))
-    p0, p1 = _distort(cam_b, p0)[0], _distort(cam_b, p1)[0]
-    e = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-12)  # towards larger depth
+    p0, e = _epipolar_direction(cam_a, cam_b, ra.centroid)  # e: towards larger depth
     n = np.array([-e[1], e[0]])
     q0 = p0 + e * float((rb.centroid - p0) @ e)
     # the lines and their sampling cover both regions' boxes (in line coordinates)
@@ -837,41 +874,41 @@ def edge_pixel(
     if len(t) == 0:
         return None
     pad = int(np.ceil(3 * p.blur_px)) + 1
-    out = []
-    bases = (ra.centroid[None] + t[:, None] * n[None], q0[None] + t[:, None] * n[None])
-    ends = []
-    for r, base, cam in ((ra, bases[0], cam_a), (rb, bases[1], cam_b)):
-        soft = _soft_mask(r, pad, p.blur_px)
-        origin = np.array(r.bbox[:2], float) - pad
-        lo, hi = _line_ends(soft, origin, base, e, s)
-        x = np.stack((lo, hi))  # (2, T): near-side and far-side ends
-        fin = np.isfinite(x)
-        xf = np.where(fin, x, 1e6)
-        pts = base[None] + np.where(fin, x, 0.0)[..., None] * e
-        inside = (
-            (pts[..., 0] >= p.border_px)
-            & (pts[..., 0] <= cam.width - 1 - p.border_px)
-            & (pts[..., 1] >= p.border_px)
-            & (pts[..., 1] <= cam.height - 1 - p.border_px)
-        )
-        # change to the neighbouring lines (both sides): small where the end is steep
-        if x.shape[1] > 1:
-            d = np.abs(np.diff(xf, axis=1))
-            slope = np.maximum(np.concatenate((d, d[:, -1:]), 1), np.concatenate((d[:, :1], d), 1))
-        else:
-            slope = xf
-        good = fin & inside & (slope < p.max_slope)
-        ends.append((lo, hi, good))
-    (lo_a, hi_a, g_a), (lo_b, hi_b, g_b) = ends
-    for xa, xb, ga, gb in ((lo_a, lo_b, g_a[0], g_b[0]), (hi_a, hi_b, g_a[1], g_b[1])):
-        ok = ga & gb
-        out.append((xb - xa)[ok])
+    T = len(t)
+    bases = np.stack((ra.centroid[None] + t[:, None] * n[None], q0[None] + t[:, None] * n[None]))
+    # both regions' profiles in one (2T, S) array: one pass of the end and slope tests
+    prof = np.concatenate(
+        [
+            _line_profile(
+                _soft_mask(r, pad, p.blur_px), np.array(r.bbox[:2], float) - pad, base, e, s
+            )
+            for r, base in ((ra, bases[0]), (rb, bases[1]))
+        ]
+    )
+    lo, hi = _profile_ends(prof, s)
+    x = np.stack((lo.reshape(2, T), hi.reshape(2, T)), axis=1)  # (region, near/far side, T)
+    fin = np.isfinite(x)
+    xf = np.where(fin, x, 1e6)
+    pts = bases[:, None] + np.where(fin, x, 0.0)[..., None] * e  # (2, 2, T, 2)
+    wh = np.array([[cam_a.width, cam_a.height], [cam_b.width, cam_b.height]], float)
+    lim = (wh - 1 - p.border_px)[:, None, None, :]
+    inside = np.all((pts >= p.border_px) & (pts <= lim), axis=-1)
+    # change to the neighbouring lines (both sides): small where the end is steep
+    if T > 1:
+        d = np.abs(np.diff(xf, axis=2))
+        slope = np.maximum(np.concatenate((d, d[..., -1:]), 2), np.concatenate((d[..., :1], d), 2))
+    else:
+        slope = xf
+    good = fin & inside & (slope < p.max_slope)
+    ok = good[0] & good[1]  # (side, T): usable in both views
+    shifts = x[1] - x[0]
+    out = [shifts[0][ok[0]], shifts[1][ok[1]]]
     near_side, far_side = out
     if len(near_side) + len(far_side) < 2 * p.min_samples:
         return None
-    shift = float(np.median(np.concatenate(out)))
+    shift = _median(np.concatenate(out))
     if len(near_side) >= p.min_samples and len(far_side) >= p.min_samples:
-        m_lo, m_hi = float(np.median(near_side)), float(np.median(far_side))
+        m_lo, m_hi = _median(near_side), _median(far_side)
         if abs(m_lo - m_hi) > p.side_gap_px:
             shift = max(m_lo, m_hi)  # an occluder's end is nearer: smaller shift along e
     return np.asarray(q0 + shift * e, dtype=np.float64)

@@ -219,32 +219,38 @@ def _check_image(image: npt.NDArray[Any]) -> U8Array:
 _CCL = cv2.CCL_GRANA
 
 
-def _peaks(dist: npt.NDArray[np.float32], m: BoolArray, above: float) -> int:
-    """Connected groups of 3x3 local maxima of dist inside m higher than `above`.
+def _peaks(d: npt.NDArray[np.float32], above: float) -> int:
+    """Connected groups of 3x3 local maxima higher than `above` of a distance map d (float32)
+    zeroed outside a mask m.
 
     Every component of {dist > k} inside m holds one such group at least (its highest pixel):
     fewer than two groups above k + min_depth, and no erosion level splits m.
     """
-    d = np.where(m, dist, 0.0).astype(np.float32)
-    loc = ((d >= cv2.dilate(d, np.ones((3, 3), np.uint8))) & (d >= above)).astype(np.uint8)
-    return int(cv2.connectedComponentsWithAlgorithm(loc, 8, cv2.CV_32S, _CCL)[0]) - 1
+    loc = (d >= cv2.dilate(d, _K3)) & (d >= above)
+    return int(cv2.connectedComponentsWithAlgorithm(loc.view(np.uint8), 8, cv2.CV_32S, _CCL)[0]) - 1
+
+
+_K3 = np.ones((3, 3), np.uint8)
 
 
 def _split_markers(mask: U8Array, dist: npt.NDArray[np.float32], p: SplitParams) -> list[BoolArray]:
     """Parts of one connected mask that survive repeated erosion as separate blobs."""
     out: list[BoolArray] = []
     stack: list[tuple[BoolArray, float]] = [(mask > 0, 0.0)]
+    zero = np.float32(0.0)
     while stack:
         m, level = stack.pop()
-        dmax = float(dist[m].max()) if m.any() else 0.0
+        # dist inside m, 0 outside (dist >= 0; the levels k >= 1 so dm > k is dist > k inside m)
+        dm = np.where(m, dist, zero)
+        dmax = float(dm.max())
         found = False
         k = level + 1.0
         n_levels = 0
-        if _peaks(dist, m, k + p.min_depth_px) < 2:
+        if _peaks(dm, k + p.min_depth_px) < 2:
             k = np.inf  # a single peak: no level splits m
         while k < dmax - p.min_depth_px and n_levels < p.max_levels:
             n_levels += 1
-            sub = ((dist > k) & m).astype(np.uint8)
+            sub = (dm > k).view(np.uint8)
             n, lab = cv2.connectedComponentsWithAlgorithm(sub, 8, cv2.CV_32S, _CCL)
             if n > 2:
                 parts = []
@@ -307,14 +313,17 @@ def regions_from_mask(
         crop = (lab[y : y + h, x : x + w] == j).astype(np.uint8)
         parts = _split_component(crop, split) if area >= 2 * min_area else [crop > 0]
         for pm in parts:
-            a = int(pm.sum())
+            u8 = np.ascontiguousarray(pm).view(np.uint8)
+            # pixel count and coordinate sums (exact integers in double): the mean of the
+            # pixel coordinates, as np.nonzero + mean gave, in one pass
+            mo = cv2.moments(u8, binaryImage=True)
+            a = int(mo["m00"])
             if a < min_area:
                 continue
-            ys, xs = np.nonzero(pm)
-            x0, y0 = int(xs.min()), int(ys.min())
-            x1, y1 = int(xs.max()) + 1, int(ys.max()) + 1
+            x0, y0, bw, bh = cv2.boundingRect(u8)
+            x1, y1 = x0 + bw, y0 + bh
             r = Region(
-                centroid=np.array([xs.mean() + x, ys.mean() + y]),
+                centroid=np.array([mo["m10"] / mo["m00"] + x, mo["m01"] / mo["m00"] + y]),
                 bbox=(x + x0, y + y0, x + x1, y + y1),
                 area=a,
                 mask=pm[y0:y1, x0:x1].copy(),
@@ -412,16 +421,27 @@ def _kmeans(X: FloatArray, k: int, iterations: int, seeds: FloatArray | None = N
     X32 = np.ascontiguousarray(X, dtype=np.float32)
     n = X32.shape[0]
     k = min(k, n)
-    centres = [X32[int(np.argmin(np.sum((X32 - X32.mean(0)) ** 2, axis=1)))]]
+    cols = [np.ascontiguousarray(X32[:, i]) for i in range(X32.shape[1])]
+
+    def sq_dist(c: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+        # sum over the columns left to right, as np.sum(..., axis=1) adds a row's few elements
+        acc = (cols[0] - c[0]) ** 2
+        for i in range(1, len(cols)):
+            acc += (cols[i] - c[i]) ** 2
+        return acc
+
+    centres = [X32[int(np.argmin(sq_dist(X32.mean(0))))]]
     if seeds is not None:
         centres.extend(np.atleast_2d(seeds).astype(np.float32)[: max(0, k - 1)])
-    d2 = np.min([np.sum((X32 - c) ** 2, axis=1) for c in centres], axis=0)
+    d2 = sq_dist(centres[0])
+    for c in centres[1:]:
+        np.minimum(d2, sq_dist(c), out=d2)
     j98 = int(0.98 * (n - 1))
     for _ in range(len(centres), k):
         # the farthest points are outliers (glare, noise): take the 98th percentile of distance
         idx = int(np.argpartition(d2, j98)[j98])
         centres.append(X32[idx])
-        d2 = np.minimum(d2, np.sum((X32 - X32[idx]) ** 2, axis=1))
+        d2 = np.minimum(d2, sq_dist(X32[idx]))
     C = np.array(centres, dtype=np.float32)
     if iterations <= 0:
         return C.astype(np.float64)
@@ -550,7 +570,7 @@ def _fruit_mask_at(image: U8Array, p: LitchiParams, f: int) -> U8Array:
     lut = _fruit_table([lab], p)
     if lut is None:
         return np.zeros(lab.shape[:2], np.uint8)
-    return np.asarray(lut[_lut_index(lab)], np.uint8)
+    return np.asarray(np.take(lut, _lut_index(lab)), np.uint8)
 
 
 def _morphology(mask: U8Array, p: LitchiParams, f: int) -> U8Array:
@@ -668,8 +688,8 @@ def _split_discs(mask: U8Array, p: LitchiParams) -> list[BoolArray]:
     for k, (cx, cy, cr) in enumerate(centres):
         power = (ay[:, None] - cy) ** 2 + (ax[None, :] - cx) ** 2 - cr * cr
         closer = power < best
-        best[closer] = power[closer]
-        owner[closer] = k
+        np.copyto(best, power, where=closer)
+        np.copyto(owner, k, where=closer)
     owner[mask == 0] = 255
     parts = [owner == k for k in range(len(centres))]
     return [pm for pm in parts if pm.any()]
@@ -687,6 +707,17 @@ def _mean_at(value: U8Array, mask: BoolArray, x0: int, y0: int, f: int) -> float
     return float(cv2.mean(v, sub.astype(np.uint8))[0])
 
 
+def _median_u8(value: U8Array, mask: U8Array) -> float:
+    """np.median of the uint8 values where mask != 0 (non-empty), from their histogram: the
+    same value (the middle one, or the mean of the two middle ones), without sorting."""
+    hist = cv2.calcHist([value], [0], mask, [256], [0, 256]).ravel()
+    cum = np.cumsum(hist)
+    n = int(cum[-1])
+    lo = int(np.searchsorted(cum, (n - 1) // 2, side="right"))  # value of rank (n - 1) // 2
+    hi = int(np.searchsorted(cum, n // 2, side="right"))  # value of rank n // 2
+    return (lo + hi) / 2.0
+
+
 def _litchi_regions(
     small: U8Array, value: U8Array, f: int, shape: tuple[int, int], p: LitchiParams
 ) -> list[Region]:
@@ -699,11 +730,11 @@ def _litchi_regions(
     normalisation lifts dark areas up to 6x, and there noise and coloured stray light (purple
     LEDs on leaves and hairs) pass for red.
     """
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(small, connectivity=8)
+    n, lab, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(small, 8, cv2.CV_32S, _CCL)
     fg = small > 0
     dark = None
     if p.min_rel_brightness > 0 and fg.any():
-        dark = p.min_rel_brightness * float(np.median(value[fg]))
+        dark = p.min_rel_brightness * _median_u8(value, small)
     min_area = max(p.split.min_area_px, int(p.split.min_area_frac * shape[0] * shape[1]))
     # the inscribed radius of each component at 1/f, and the image's fruit scale (the largest)
     dist = np.asarray(cv2.distanceTransform(small, cv2.DIST_L2, 3), np.float32)
@@ -820,7 +851,8 @@ def segment_litchi_views(
     refine = _hough_refine(p) if p.hough else None
     out = []
     for img, f, (lab, value) in zip(imgs, fs, works, strict=True):
-        raw = np.zeros(lab.shape[:2], np.uint8) if lut is None else lut[_lut_index(lab)]
+        # np.take: the same look-up as lut[index], ~3x faster than fancy indexing here
+        raw = np.zeros(lab.shape[:2], np.uint8) if lut is None else np.take(lut, _lut_index(lab))
         small = _morphology(np.asarray(raw, np.uint8), p, f)
         shape = (img.shape[0], img.shape[1])
         regions = _litchi_regions(small, value, f, shape, p)
