@@ -514,6 +514,15 @@ def _plan_with_pitch(
     )
 
 
+def _closed_pose(
+    arm: Arm, q_closed: object, pitch: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The pose the jaws closed in, its cut point and the approach direction there."""
+    q = arm.check_q(q_closed)
+    cut, _ = arm.fk(q)
+    return q, cut, approach_direction(arm, cut, pitch, yaw=float(q[0]))
+
+
 def plan_carry(
     arm: Arm, q_cut: object, pitch: float, drop_position: object, config: HarvestConfig
 ) -> tuple[Segment, Segment, Segment]:
@@ -535,10 +544,8 @@ def plan_carry(
     """
     cfg = config
     c_open, c_closed, dt = arm.clipper.open, arm.clipper.closed, cfg.dt
-    q = arm.check_q(q_cut)
+    q, cut, d = _closed_pose(arm, q_cut, pitch)
     drop = np.asarray(drop_position, dtype=float)
-    cut, _ = arm.fk(q)
-    d = approach_direction(arm, cut, pitch, yaw=float(q[0]))
     retreat_goal = cut - cfg.retract_offset_m * d
     retract = cartesian_line(arm, q, retreat_goal, pitch, cfg.line, dt)
     q_drop = _require(solve_ik(arm, drop, cfg.drop_pitch, retract.q[-1]), "drop", drop)
@@ -607,9 +614,7 @@ def plan_regrip(
     opening = c_open if opening_m is None else float(opening_m)
     if not c_closed < opening <= c_open:
         raise RobotError(f"opening_m must be in ({c_closed}, {c_open}] [m], got {opening}")
-    q = arm.check_q(q_closed)
-    cut, _ = arm.fk(q)
-    d = approach_direction(arm, cut, pitch, yaw=float(q[0]))
+    q, cut, d = _closed_pose(arm, q_closed, pitch)
     side = arm.cut_pose(q)[:3, 1]
     goal = cut + advance_m * d + lateral_m * side
     segments = [Segment("reopen", _clipper_move(arm, q, c_closed, c_open, 0.0, dt))]

@@ -19,7 +19,9 @@ import json
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import NoReturn
 
+from sim.campaign import CampaignError, parse_seeds
 from sim.episode import run_episode
 from sim.scenario import load_scenario
 
@@ -32,17 +34,22 @@ def _episode(args: tuple[str, int]) -> tuple[str, int, int, int]:
     return name, seed, summary.harvested, summary.total
 
 
-def _span(text: str) -> tuple[int, int]:
-    lo, hi = (int(x) for x in text.split(":"))
-    if not 0 <= lo < hi:
-        raise SystemExit(f"seeds must be start:stop with 0 <= start < stop, got {text!r}")
-    return lo, hi
+def _fail(message: str) -> NoReturn:
+    """Bad input: one line naming it, exit status 2."""
+    print(f"update_baseline: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
+def _seeds(text: str, what: str) -> list[int]:
+    try:
+        return sorted(parse_seeds(text))
+    except CampaignError as exc:
+        _fail(str(exc).replace("--seeds", what, 1))
 
 
 def _run(a: argparse.Namespace) -> dict[str, dict[int, tuple[int, int]]]:
-    lo, hi = _span(a.seeds)
     names = [n for n in a.scenarios.split(",") if n]
-    jobs = [(n, s) for n in names for s in range(lo, hi)]
+    jobs = [(n, s) for n in names for s in _seeds(a.seeds, "--seeds")]
     got: dict[str, dict[int, tuple[int, int]]] = {n: {} for n in names}
     with ProcessPoolExecutor(max_workers=max(1, a.workers)) as pool:
         for k, (name, seed, harvested, total) in enumerate(pool.map(_episode, jobs), 1):
@@ -59,7 +66,7 @@ def _from_json(paths: list[str]) -> dict[str, dict[int, tuple[int, int]]]:
             rows = doc["episodes"]
             name = str(doc["scenario"])
         except (OSError, ValueError, KeyError) as exc:
-            raise SystemExit(f"{path}: not a bench_episode.py --json file ({exc})") from None
+            _fail(f"{path}: not a bench_episode.py --json file ({exc})")
         for r in rows:
             sm = r["summary"]
             got.setdefault(name, {})[int(r["seed"])] = (int(sm["harvested"]), int(sm["total"]))
@@ -74,20 +81,19 @@ def main() -> int:
     p.add_argument("--scenarios", default="rose_default,litchi_default")
     p.add_argument("--from-json", nargs="+", default=None, metavar="FILE")
     a = p.parse_args()
-    ci_lo, ci_hi = _span(a.ci_seeds)
+    ci_seeds = _seeds(a.ci_seeds, "--ci-seeds")
     got = _from_json(a.from_json) if a.from_json else _run(a)
     out = {}
     for name, runs in got.items():
         lo, hi = min(runs), max(runs) + 1
-        ci_total = sum(runs[s][1] for s in range(ci_lo, ci_hi) if s in runs)
-        if len(runs) != hi - lo or any(s not in runs for s in range(ci_lo, ci_hi)):
-            raise SystemExit(f"{name}: the CI seeds {a.ci_seeds} must lie inside the long run")
+        if len(runs) != hi - lo or any(s not in runs for s in ci_seeds):
+            _fail(f"{name}: the CI seeds {a.ci_seeds} must lie inside the long run")
         out[name] = {
             "seeds": [lo, hi],
             "harvested": sum(h for h, _ in runs.values()),
             "total": sum(t for _, t in runs.values()),
-            "ci_seeds": list(range(ci_lo, ci_hi)),
-            "ci_total": ci_total,
+            "ci_seeds": ci_seeds,
+            "ci_total": sum(runs[s][1] for s in ci_seeds),
             "command": f"python scripts/update_baseline.py --seeds {lo}:{hi} "
             f"--ci-seeds {a.ci_seeds}",
         }

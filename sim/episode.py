@@ -249,6 +249,12 @@ def _follow(
     return True
 
 
+def _encoders(w: _World) -> tuple[float, float, float]:
+    """The clipper's encoders: mean half-gap, left and right jaw slide [m]."""
+    gap, left, right = (float(w.data.sensordata[a]) for a in w.clipper_sensors)
+    return gap, left, right
+
+
 def _regrip_for(gap_m: float, left_m: float, right_m: float) -> dict[str, float] | None:
     """What to try after a close, from the clipper's encoders [m]; None: the close looks right.
 
@@ -293,7 +299,7 @@ def _execute(
     carry = plan.segments[3:]
     q_closed, regrips = plan.q_cut, 0
     while regrips < MAX_REGRIPS:
-        how = _regrip_for(*(float(w.data.sensordata[a]) for a in w.clipper_sensors))
+        how = _regrip_for(*_encoders(w))
         if how is None:
             break
         try:
@@ -305,7 +311,7 @@ def _execute(
         if not run(regrip):
             return cuts, False, regrips + 1
         q_closed, carry, regrips = q_next, after, regrips + 1
-    if float(w.data.sensordata[w.clipper_sensors[0]]) < EMPTY_GAP_M:
+    if _encoders(w)[0] < EMPTY_GAP_M:
         carry = carry[:1]  # nothing held: retract only
     return cuts, run(carry), regrips
 
@@ -612,6 +618,7 @@ def _run(
             attempt = _Attempt(target=target, start_s=float(w.data.time))
             w.target = _nearest_unit(w.truth0, np.array(target.position), crop)
             attempts.append(attempt)
+            cfg = RETRY_CONFIG if seen_before else HARVEST_CONFIG
             try:
                 plan = plan_harvest(
                     w.arm,
@@ -619,14 +626,13 @@ def _run(
                     w.to_arm(np.array(target.cut)),
                     drop,
                     clipper_start=float(w.data.ctrl[w.clipper_act]),
-                    config=RETRY_CONFIG if seen_before else HARVEST_CONFIG,
+                    config=cfg,
                 )
             except (PlanningError, RobotError):
                 attempt.failure = "unreachable"
                 w.wall["planning"] += time.perf_counter() - t0
                 continue
             w.wall["planning"] += time.perf_counter() - t0
-            cfg = RETRY_CONFIG if seen_before else HARVEST_CONFIG
             cuts, finished, attempt.regrips = _execute(w, plan, drop, cfg, limit)
             attempt.cut = cuts
             if not finished:
@@ -671,9 +677,14 @@ def _run(
     )
 
 
-def _near(t: HarvestTarget, others: list[HarvestTarget]) -> bool:
+def _same_unit(t: HarvestTarget, places: list[np.ndarray]) -> int:
+    """How many of these places are the unit at this target's place (within SAME_UNIT_M)."""
     p = np.array(t.position)
-    return any(np.linalg.norm(p - np.array(o.position)) <= SAME_UNIT_M for o in others)
+    return sum(1 for q in places if np.linalg.norm(p - q) <= SAME_UNIT_M)
+
+
+def _near(t: HarvestTarget, others: list[HarvestTarget]) -> bool:
+    return _same_unit(t, [np.array(o.position) for o in others]) > 0
 
 
 def _unseen(memory: list[HarvestTarget], fresh: list[HarvestTarget]) -> list[HarvestTarget]:
@@ -688,8 +699,7 @@ def _remember(memory: list[HarvestTarget], fresh: list[HarvestTarget]) -> list[H
 
 def _tries(tried: list[np.ndarray], t: HarvestTarget) -> int:
     """How often a unit at this target's place was tried already."""
-    p = np.array(t.position)
-    return sum(1 for q in tried if np.linalg.norm(p - q) <= SAME_UNIT_M)
+    return _same_unit(t, tried)
 
 
 def target_label(a: _Attempt) -> str:
