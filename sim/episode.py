@@ -93,6 +93,9 @@ WIDE_GAP_M = 0.003
 # Shut on nothing: reach this much deeper (the stem stands deeper than the cameras' view of the
 # bloom suggests; DEPTH_BIAS_M in sim.targets is the mean of that, the probe takes the spread).
 PROBE_STEP_M = 0.015
+# Shut on nothing with the jaw pair's centre farther than this off the centre line: one jaw was
+# held by the stem at that side [m].
+SHIFT_M = 0.006
 # Stopped wide: back off this far, come in with the jaws between these half-gaps [m].
 REGRIP_BACK_M = 0.05
 MIN_OPENING_M = 0.006
@@ -262,13 +265,18 @@ def _regrip_for(gap_m: float, left_m: float, right_m: float) -> dict[str, float]
         gap_m: Mean half-gap of the jaws.
         left_m, right_m: Each jaw's slide (where its pad stopped).
 
-    Jaws shut on nothing: the stem stands deeper than estimated, reach deeper. Jaws stopped
-    wider than any bloom stem: a second stem is between them; the one nearer the clipper's
-    centre line is taken for the unit's (the aim is better than the neighbours' spacing), and
-    the jaws come in again centred on it, opened only halfway to the other.
+    Jaws shut on nothing: the stem stands deeper than estimated, reach deeper; if one jaw was
+    held back while the other swung across (the floating pair ended far off the centre line),
+    the stem that held it stands on that side: come in again centred there. Jaws stopped wider
+    than any bloom stem: a second stem is between them; the one nearer the clipper's centre
+    line is taken for the unit's (the aim is better than the neighbours' spacing), and the jaws
+    come in again centred on it, opened only halfway to the other.
     """
     if gap_m < EMPTY_GAP_M:
-        return {"advance_m": PROBE_STEP_M}
+        shift = 0.5 * (left_m - right_m)  # the pair's centre, clipper y (+ towards the left)
+        if abs(shift) <= SHIFT_M:
+            return {"advance_m": PROBE_STEP_M}
+        return {"advance_m": PROBE_STEP_M, "back_m": REGRIP_BACK_M, "lateral_m": shift}
     if gap_m <= WIDE_GAP_M:
         return None
     # Pad faces (clipper y, + towards the left jaw) and the centres of what they touch.

@@ -110,6 +110,14 @@ def test_jaws_shut_on_nothing_reach_deeper_and_cut() -> None:
 def test_regrip_rules_from_the_clipper_encoders() -> None:
     assert E._regrip_for(-0.004, -0.004, -0.004) == {"advance_m": E.PROBE_STEP_M}  # shut
     assert E._regrip_for(0.0015, 0.010, -0.007) is None  # a stem between the pads
+    # Shut, but the left jaw was held 30 mm out while the right one swung across to it: the
+    # stem stands on the left; come in again centred there, and deeper.
+    how = E._regrip_for(-0.003, 0.030, -0.036)
+    assert how == {
+        "advance_m": E.PROBE_STEP_M,
+        "back_m": E.REGRIP_BACK_M,
+        "lateral_m": pytest.approx(0.033),
+    }
     # Stopped wide: the left pad on a stem 20 mm out, the right pad crossed over onto one
     # near the centre line; come in again centred on that one, opened halfway to the other.
     how = E._regrip_for(0.0085, 0.019, -0.002)
