@@ -20,8 +20,15 @@ from sim.plants.rose import CUT_BELOW_RECEPTACLE_M
 from sim.scenario import PlantConfig
 from vision.pipeline import Target
 
-# Fruit closer than this belong to one cluster [m] (neighbouring fruit touch: ~2 radii apart).
-CLUSTER_LINK_M = 0.05
+# Fruit closer than this belong to one cluster [m]. Neighbouring fruit touch (~2 radii apart),
+# but the fruit found of one cluster often skip a hidden or unmatched one in between. First
+# looks of litchi_default (truth read for analysis only): at 5 cm, 107 clusters found on seeds
+# 0-19 gave 11 extra targets, pieces of a split cluster whose cut point is too low (206 on
+# 20-59: 32); at 8 cm none (20-59: 3), with one pair of clusters merged on 20-59 (their fruit
+# 59 mm apart) and none on 0-19. The fruit found of one cluster were up to 78 mm apart
+# (single-linkage gap), those of two clusters >= 92 mm (seeds 0-19; clusters stand >= 13 cm
+# apart).
+CLUSTER_LINK_M = 0.08
 # The stub of rose stem held by the jaws spans about 5 cm above the cut point; aiming a little
 # above the nominal cut point centres the jaws on it.
 ROSE_AIM_ABOVE_CUT_M = 0.008
