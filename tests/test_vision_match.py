@@ -16,7 +16,13 @@ from vision.match import (
     match_rose,
     refine_match,
 )
-from vision.pipeline import PipelineParams, border_pixels, localize, plausible_match
+from vision.pipeline import (
+    MIN_AGREEMENT,
+    PipelineParams,
+    border_pixels,
+    localize,
+    plausible_match,
+)
 from vision.segment import Region, Segmentation
 from vision.synthetic import line_rig, make_scene, render_rig
 
@@ -301,3 +307,26 @@ def test_litchi_takes_its_own_silhouette_agreement() -> None:
     # an explicit threshold overrides the crop's
     loose = run_pipeline(images, rig, "litchi", params=PipelineParams(min_agreement=0.0))
     assert len(loose.targets) >= len(default.targets)
+
+
+def test_a_weak_litchi_match_is_kept_only_beside_an_accepted_one_at_its_depth() -> None:
+    from vision.pipeline import NEIGHBOUR_AGREEMENT, Target, _beside_accepted
+
+    assert NEIGHBOUR_AGREEMENT["rose"] is None
+    low = NEIGHBOUR_AGREEMENT["litchi"]
+    assert low is not None and low < MIN_AGREEMENT["litchi"]
+    r_px = 14.0
+    here = np.array([300.0, 240.0])
+    segs = [Segmentation((_disc(here, r_px),), np.zeros((480, 640), np.uint8))] * 2
+    weak = Match((0, 1), (0, 0), np.vstack([here, here - [80.0, 0.0]]), 1.0, agreement=0.85)
+    t = Target(np.zeros(3), (0, 1), weak.pixels, 0.1)
+    z = np.array([1.0, 1.0])
+
+    def accepted(du: float, dz: float) -> list[tuple[Target, np.ndarray]]:
+        pix = weak.pixels + np.array([du, 0.0])
+        return [(Target(np.zeros(3), (0, 1), pix, 0.1), z + dz)]
+
+    assert _beside_accepted(segs, weak, t, z, accepted(2.0 * r_px, 0.01))  # a neighbour fruit
+    assert not _beside_accepted(segs, weak, t, z, accepted(2.0 * r_px, 0.05))  # off in depth
+    assert not _beside_accepted(segs, weak, t, z, accepted(5.0 * r_px, 0.0))  # far in the image
+    assert not _beside_accepted(segs, weak, t, z, [])

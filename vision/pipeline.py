@@ -74,6 +74,17 @@ class Target:
 # 0-7, 0.8 -> 0.9 took precision from 89 % to 98 % for 98 % -> 91 % of the clusters
 # (docs/vision.md).
 MIN_AGREEMENT: Mapping[str, float] = {"rose": 0.8, "litchi": 0.9}
+# A match whose agreement falls short of MIN_AGREEMENT but reaches this is kept when an accepted
+# target lies beside it in the image (within NEIGHBOUR_RADII of its region's radius, in a camera
+# both matched) at nearly its depth (within NEIGHBOUR_DEPTH_M along that camera's axis): the
+# fruit of a cluster hang side by side at one depth, and the cross-matches that the agreement
+# threshold is there for lie 25-90 mm off in depth. None: no second chance (roses). First
+# looks of litchi_default (truth read for analysis only): seeds 0-19, 292 targets of which 281
+# within 25 mm of a fruit -> 313 / 300 (every match of agreement >= 0.8 kept: 351 / 313, 28 of
+# them > 40 mm off); seeds 20-59, 584 / 557 -> 628 / 595, none more > 40 mm off.
+NEIGHBOUR_AGREEMENT: Mapping[str, float | None] = {"rose": None, "litchi": 0.8}
+NEIGHBOUR_RADII = 3.0
+NEIGHBOUR_DEPTH_M = 0.025
 
 
 @dataclass(frozen=True)
@@ -89,6 +100,10 @@ class PipelineParams:
         min_agreement: With `align`, reject matches whose silhouettes correlate less than this
             after alignment (a bloom hidden differently in two views gives an unreliable depth);
             None takes the crop's measured default (`MIN_AGREEMENT`).
+        neighbour_agreement: With `align`, keep a match whose agreement falls short of
+            `min_agreement` but reaches this when an accepted target stands beside it at its
+            depth (`NEIGHBOUR_AGREEMENT`); None takes the crop's default, and a value of
+            `min_agreement` or more gives no second chance.
         edges: With `align`, take the disparity from the silhouette ends line by line
             (`vision.match.edge_pixel`; an occluder's end moves with the occluder). None: the
             crop's default (`CROP_CHECKS`: on for roses).
@@ -124,6 +139,7 @@ class PipelineParams:
     far_m: float = 2.0
     align: bool = True
     min_agreement: float | None = None
+    neighbour_agreement: float | None = None
     edges: bool | None = None
     max_size_m: float | None = None
     max_border_frac: float | None = None
@@ -215,7 +231,9 @@ def run_pipeline(
         matches = tuple(refine_match(rig, segs, mt, align) for mt in matches)
     t2 = time.perf_counter()
     min_agreement = MIN_AGREEMENT[crop] if p.min_agreement is None else p.min_agreement
-    kept = [mt for mt in matches if not (p.align and mt.agreement < min_agreement)]
+    second = NEIGHBOUR_AGREEMENT[crop] if p.neighbour_agreement is None else p.neighbour_agreement
+    low = min_agreement if second is None else min(second, min_agreement)
+    kept = [mt for mt in matches if not (p.align and mt.agreement < low)]
     # triangulate the matches of each camera set at once (vectorised over the matches)
     groups: dict[tuple[int, ...], list[int]] = {}
     for k, mt in enumerate(kept):
@@ -226,6 +244,8 @@ def run_pipeline(
         for k, one in zip(ks, triangulate_many([rig[c] for c in cam_ids], pix), strict=True):
             tris[k] = one
     targets = []
+    weak: list[tuple[Target, Match, FloatArray]] = []  # with the depth in each matched camera
+    strong: list[tuple[Target, FloatArray]] = []
     for mt, tri in zip(kept, tris, strict=True):
         assert tri is not None
         cams = [rig[c] for c in mt.cameras]
@@ -244,7 +264,15 @@ def run_pipeline(
             if fitted is not None:
                 pos = fitted
                 pix = np.vstack([c.project(pos[None])[0] for c in cams])
-        targets.append(Target(pos, mt.cameras, pix, tri.rms_px))
+        target = Target(pos, mt.cameras, pix, tri.rms_px)
+        if p.align and mt.agreement < min_agreement:
+            weak.append((target, mt, depths))
+        else:
+            strong.append((target, depths))
+        targets.append(target)
+    if weak:
+        dropped = {id(t) for t, mt, z in weak if not _beside_accepted(segs, mt, t, z, strong)}
+        targets = [t for t in targets if id(t) not in dropped]
     t3 = time.perf_counter()
     timing = {
         "segment": (t1 - t0) * 1e3,
@@ -253,6 +281,30 @@ def run_pipeline(
         "total": (t3 - t0) * 1e3,
     }
     return Localization(tuple(targets), segs, matches, timing, m)
+
+
+def _beside_accepted(
+    segs: Sequence[Segmentation],
+    mt: Match,
+    t: Target,
+    depths: FloatArray,
+    strong: Sequence[tuple[Target, FloatArray]],
+) -> bool:
+    """Whether an accepted target stands beside a weakly agreeing one, at its depth."""
+    for c, k, uv, z in zip(mt.cameras, mt.regions, t.pixels, depths, strict=True):
+        if k < 0:
+            continue
+        reach = NEIGHBOUR_RADII * segs[c].regions[k].radius
+        for s, zs in strong:
+            if c not in s.cameras:
+                continue
+            i = s.cameras.index(c)
+            if (
+                np.linalg.norm(s.pixels[i] - uv) <= reach
+                and abs(float(zs[i]) - float(z)) <= NEIGHBOUR_DEPTH_M
+            ):
+                return True
+    return False
 
 
 def border_pixels(r: Region, width: int, height: int) -> int:
