@@ -12,13 +12,17 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
 from scipy.cluster.hierarchy import fcluster, linkage
 
 from sim.plants.litchi import CUT_ABOVE_CLUSTER_M
 from sim.plants.rose import CUT_BELOW_RECEPTACLE_M
 from sim.scenario import PlantConfig
+from vision.camera import Rig
+from vision.match import region_at
 from vision.pipeline import Target
+from vision.segment import Segmentation
 
 # Fruit closer than this belong to one cluster [m]. Neighbouring fruit touch (~2 radii apart),
 # but the fruit found of one cluster often skip a hidden or unmatched one in between. First
@@ -40,6 +44,16 @@ DEPTH_BIAS_M = {"rose": 0.01, "litchi": 0.012}
 # come out 16 mm low on average (12 seeds of litchi_default); aiming 1 cm higher did not help
 # (81 vs 83 of 120 clusters over 20 seeds: more grips near the stub's top end tore out).
 LITCHI_AIM_UP_M = 0.0
+# A cluster's top fruit is often found in neither camera's matches (hidden in one view, cut by
+# a leaf or split differently in the other) while its pixels are in both views' fruit masks,
+# joined to the fruit that were matched. With the views at hand, the cluster's top in each
+# camera is the highest fruit pixel of the mask's blob that holds its matched fruit, within a
+# window of the cluster's reach (TOP_REACH_M to either side and above, at the cluster's depth,
+# so that a neighbouring cluster stays out), back-projected at the cluster's depth; the top is
+# the lower of the cameras' tops (both must see fruit there), and only ever raises the top of
+# the matched fruit, by TOP_MAX_RAISE_M at most (a cluster's height, the prior).
+TOP_REACH_M = 0.05
+TOP_MAX_RAISE_M = 0.06
 
 
 @dataclass(frozen=True)
@@ -86,8 +100,92 @@ def rose_targets(targets: Sequence[Target], plant: PlantConfig) -> list[HarvestT
     return out
 
 
-def litchi_targets(targets: Sequence[Target], plant: PlantConfig) -> list[HarvestTarget]:
-    """Fruit grouped into clusters; the twig is cut above the cluster's highest fruit."""
+Views = tuple[Sequence[Segmentation], Rig]
+
+
+def _top_in_view(
+    seg: Segmentation,
+    cam_index: int,
+    rig: Rig,
+    members: Sequence[Target],
+    others: Sequence[Target],
+    centre: np.ndarray,
+) -> float | None:
+    """World z of the highest fruit pixel of the members' blob in one camera, or None.
+
+    The regions that hold other clusters' fruit (`others`) are taken out of the mask first: a
+    cluster in front of this one, or behind it, may overlap it in the image.
+    """
+    cam = rig[cam_index]
+    seeds = [t.pixels[t.cameras.index(cam_index)] for t in members if cam_index in t.cameras]
+    if not seeds:
+        return None
+    depth = float(cam.depth(centre[None])[0])
+    if depth <= 0:
+        return None
+    f = float(cam.K[0, 0])
+    reach = TOP_REACH_M * f / depth
+    uc = float(cam.project(centre[None])[0][0])
+    v_low = max(float(s[1]) for s in seeds)
+    x0, x1 = max(0, int(uc - reach)), min(cam.width, int(np.ceil(uc + reach)) + 1)
+    y0 = max(0, int(min(float(s[1]) for s in seeds) - reach - TOP_MAX_RAISE_M * f / depth))
+    y1 = min(cam.height, int(np.ceil(v_low)) + 1)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    window = np.ascontiguousarray(seg.foreground[y0:y1, x0:x1] > 0).astype(np.uint8)
+    for t in others:
+        if cam_index not in t.cameras:
+            continue
+        k = region_at(seg, t.pixels[t.cameras.index(cam_index)])
+        if k < 0:
+            continue
+        r = seg.regions[k]
+        a0, b0 = max(r.bbox[0], x0), max(r.bbox[1], y0)
+        a1, b1 = min(r.bbox[2], x1), min(r.bbox[3], y1)
+        if a1 > a0 and b1 > b0:
+            sub = r.mask[b0 - r.bbox[1] : b1 - r.bbox[1], a0 - r.bbox[0] : a1 - r.bbox[0]]
+            window[b0 - y0 : b1 - y0, a0 - x0 : a1 - x0][sub] = 0
+    _, labels = cv2.connectedComponents(window, connectivity=8)
+    ids = set()
+    for u, v in seeds:
+        iu, iv = round(float(u)) - x0, round(float(v)) - y0
+        if 0 <= iv < labels.shape[0] and 0 <= iu < labels.shape[1] and labels[iv, iu] > 0:
+            ids.add(int(labels[iv, iu]))
+    if not ids:
+        return None
+    rows = np.flatnonzero(np.isin(labels, list(ids)).any(axis=1))
+    top_v = float(y0 + rows[0]) - 0.5  # the top edge of the highest row
+    top = cam.back_project_depth(np.array([[uc, top_v]]), depth)[0]
+    return float(top[2])
+
+
+def _top_from_views(
+    members: Sequence[Target],
+    others: Sequence[Target],
+    centre: np.ndarray,
+    fruit_top: float,
+    views: Views,
+) -> float:
+    """The cluster's top [m]: the matched fruit's, raised to what every view's mask shows."""
+    segs, rig = views
+    tops = [
+        z
+        for c, seg in enumerate(segs)
+        if (z := _top_in_view(seg, c, rig, members, others, centre)) is not None
+    ]
+    if len(tops) < 2:
+        return fruit_top
+    return float(np.clip(min(tops), fruit_top, fruit_top + TOP_MAX_RAISE_M))
+
+
+def litchi_targets(
+    targets: Sequence[Target], plant: PlantConfig, views: Views | None = None
+) -> list[HarvestTarget]:
+    """Fruit grouped into clusters; the twig is cut above the cluster's highest fruit.
+
+    With `views` (each camera's segmentation, and the rig), the top is raised to the highest
+    fruit pixels of the cluster's blob in the fruit masks (see TOP_REACH_M).
+    """
     if not targets:
         return []
     pts = np.array([t.position for t in targets], dtype=float)
@@ -102,8 +200,17 @@ def litchi_targets(targets: Sequence[Target], plant: PlantConfig) -> list[Harves
         idx = np.flatnonzero(labels == label)
         members = pts[idx]
         centre = members.mean(axis=0)
+        fruit_top = members[:, 2].max() + r
+        if views is not None:
+            fruit_top = _top_from_views(
+                [targets[int(i)] for i in idx],
+                [targets[int(i)] for i in np.flatnonzero(labels != label)],
+                centre,
+                fruit_top,
+                views,
+            )
         # Rachis top 12 mm above the highest fruit's top, the cut 4 cm above (litchi.py).
-        top = members[:, 2].max() + r + 0.012
+        top = fruit_top + 0.012
         cut = np.array([centre[0], centre[1], top + CUT_ABOVE_CLUSTER_M + LITCHI_AIM_UP_M])
         cams = sorted({c for i in idx for c in targets[int(i)].cameras})
         out.append(
@@ -131,7 +238,11 @@ def deeper(t: HarvestTarget, origin: Sequence[float], by: float) -> HarvestTarge
 
 
 def harvest_targets(
-    targets: Sequence[Target], crop: str, plant: PlantConfig, harvester_xyz: Sequence[float]
+    targets: Sequence[Target],
+    crop: str,
+    plant: PlantConfig,
+    harvester_xyz: Sequence[float],
+    views: Views | None = None,
 ) -> list[HarvestTarget]:
     """Harvest targets of a crop from the vision pipeline's targets.
 
@@ -140,6 +251,11 @@ def harvest_targets(
         crop: "rose" or "litchi".
         plant: The scenario's plant section (nominal bloom size: the harvester's prior).
         harvester_xyz: Where the arm base stands (world frame) [m].
+        views: The segmentations the targets came from and the rig (litchi: the cluster's
+            top from the fruit masks); None: from the targets alone.
     """
-    units = (rose_targets if crop == "rose" else litchi_targets)(targets, plant)
+    if crop == "rose":
+        units = rose_targets(targets, plant)
+    else:
+        units = litchi_targets(targets, plant, views)
     return [deeper(t, harvester_xyz, DEPTH_BIAS_M[crop]) for t in units]
