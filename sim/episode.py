@@ -599,7 +599,9 @@ def _run(
     harvester = tuple(float(x) for x in w.T_world_arm[1])
     w.truth0 = scene_truth(w.model, w.data, w.scene, None)
     first, images = _perceive(w, crop, scenario)
-    first_targets = harvest_targets(first.targets, crop, scenario.plant, harvester)
+    first_targets = harvest_targets(
+        first.targets, crop, scenario.plant, harvester, views=(first.segmentations, w.rig)
+    )
     if out is not None:
         _write_overlays(out, images, w.rig, first)
     pending = list(first_targets)
@@ -656,7 +658,9 @@ def _run(
                 progress(len(attempts), len(attempts) + len(pending), target_label(attempt))
             # The scene changed: look again; keep what is new or tried fewer than MAX_ATTEMPTS.
             loc, _ = _perceive(w, crop, scenario)
-            fresh = harvest_targets(loc.targets, crop, scenario.plant, harvester)
+            fresh = harvest_targets(
+                loc.targets, crop, scenario.plant, harvester, views=(loc.segmentations, w.rig)
+            )
             last_targets = fresh
             pending = [t for t in fresh if _tries(tried, t) < MAX_ATTEMPTS]
             # A unit seen before but not in this look (a match that flickers with the noise
