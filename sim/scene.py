@@ -126,6 +126,13 @@ def _add_world(root: mjcf.RootElement, scenario: Scenario) -> None:
     glob.offwidth = max(1280, cams.width)
     glob.offheight = max(960, cams.height)
     root.visual.quality.shadowsize = 2048
+    # Tessellation of the ~600 ellipsoids and ~220 capsules of a plant. MuJoCo's 28 x 16 makes
+    # the vertex work, paid three times with shadows, the main cost on llvmpipe: 16 x 8 renders
+    # a 640x480 rig view in 186 instead of 495 ms on one core with images 1.2 grey levels
+    # apart on average (below the sensor noise, sigma 2), facets not visible at 0.9 m. Rendering
+    # only: collisions use the exact shapes.
+    root.visual.quality.numslices = 16
+    root.visual.quality.numstacks = 8
     root.visual.quality.offsamples = 4 if cams.msaa else 0
     root.visual.map.znear = 0.01
     root.asset.add(
