@@ -330,3 +330,25 @@ def test_a_weak_litchi_match_is_kept_only_beside_an_accepted_one_at_its_depth() 
     assert not _beside_accepted(segs, weak, t, z, accepted(2.0 * r_px, 0.05))  # off in depth
     assert not _beside_accepted(segs, weak, t, z, accepted(5.0 * r_px, 0.0))  # far in the image
     assert not _beside_accepted(segs, weak, t, z, [])
+
+
+def test_a_weak_litchi_match_standing_alone_at_the_fruits_depth_is_kept() -> None:
+    from vision.pipeline import LONE_MIN_M, Target, _alone_at_depth
+
+    assert LONE_MIN_M["rose"] is None
+    lone = LONE_MIN_M["litchi"]
+    assert lone is not None
+    pix = np.zeros((2, 2))
+    t = Target(np.array([0.9, 0.0, 0.8]), (0, 1), pix, 0.1)
+    z = np.array([0.9, 0.9])
+
+    def accepted(dy: float, dz: float) -> list[tuple[Target, np.ndarray]]:
+        near = Target(np.array([0.9 + dz, dy, 0.8]), (0, 1), pix, 0.1)
+        far = Target(np.array([0.7, dy, 0.8]), (0, 1), pix, 0.1)  # the canopy's near side
+        return [(near, z + dz), (far, z - 0.2)]
+
+    assert _alone_at_depth(t, z, accepted(lone + 0.05, 0.0), lone)  # a cluster of its own
+    assert not _alone_at_depth(t, z, accepted(lone - 0.03, 0.0), lone)  # beside accepted fruit
+    assert not _alone_at_depth(t, z + 0.1, accepted(lone + 0.05, 0.0), lone)  # behind them all
+    assert not _alone_at_depth(t, z - 0.3, accepted(lone + 0.05, 0.0), lone)  # in front
+    assert not _alone_at_depth(t, z, [], lone)  # nothing accepted: no depth to compare with

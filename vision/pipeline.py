@@ -85,6 +85,19 @@ MIN_AGREEMENT: Mapping[str, float] = {"rose": 0.8, "litchi": 0.9}
 NEIGHBOUR_AGREEMENT: Mapping[str, float | None] = {"rose": None, "litchi": 0.8}
 NEIGHBOUR_RADII = 3.0
 NEIGHBOUR_DEPTH_M = 0.025
+# A weak match (agreement between NEIGHBOUR_AGREEMENT and MIN_AGREEMENT) with no accepted
+# neighbour is also kept when it stands alone: farther than LONE_MIN_M (3D) from every accepted
+# target, so that it cannot be taken for a fruit of theirs, and at the depth of the fruit
+# accepted (within LONE_DEPTH_MARGIN_M of their depth span in each matched camera): a fruit
+# or a merged blob of fruit of a cluster of which nothing else was accepted. The cross-matches
+# that the agreement threshold is there for mostly lie 0.1-1 m off, in front of or behind the
+# tree. None: off (roses). First looks of litchi_default (truth read for analysis only), of 72
+# weak matches dropped on seeds 0-39 28 lay > 40 mm from any fruit; kept alone: seeds 0-19
+# targets 313 -> 320, within 25 mm of a fruit 300 -> 303, > 40 mm off 9 -> 11, clusters with a
+# target within 25 mm of one of their fruit 107 -> 110; seeds 20-39 321 -> 334, 303 -> 313,
+# 7 -> 9, 104 -> 111.
+LONE_MIN_M: Mapping[str, float | None] = {"rose": None, "litchi": 0.1}
+LONE_DEPTH_MARGIN_M = 0.03
 
 
 @dataclass(frozen=True)
@@ -104,6 +117,8 @@ class PipelineParams:
             `min_agreement` but reaches this when an accepted target stands beside it at its
             depth (`NEIGHBOUR_AGREEMENT`); None takes the crop's default, and a value of
             `min_agreement` or more gives no second chance.
+        lone_min_m: ... or when it stands farther than this from every accepted target, at
+            their depth (`LONE_MIN_M`); None takes the crop's default, inf turns it off.
         edges: With `align`, take the disparity from the silhouette ends line by line
             (`vision.match.edge_pixel`; an occluder's end moves with the occluder). None: the
             crop's default (`CROP_CHECKS`: on for roses).
@@ -140,6 +155,7 @@ class PipelineParams:
     align: bool = True
     min_agreement: float | None = None
     neighbour_agreement: float | None = None
+    lone_min_m: float | None = None
     edges: bool | None = None
     max_size_m: float | None = None
     max_border_frac: float | None = None
@@ -271,7 +287,13 @@ def run_pipeline(
             strong.append((target, depths))
         targets.append(target)
     if weak:
-        dropped = {id(t) for t, mt, z in weak if not _beside_accepted(segs, mt, t, z, strong)}
+        lone = LONE_MIN_M[crop] if p.lone_min_m is None else p.lone_min_m
+        dropped = {
+            id(t)
+            for t, mt, z in weak
+            if not _beside_accepted(segs, mt, t, z, strong)
+            and not (lone is not None and _alone_at_depth(t, z, strong, lone))
+        }
         targets = [t for t in targets if id(t) not in dropped]
     t3 = time.perf_counter()
     timing = {
@@ -305,6 +327,25 @@ def _beside_accepted(
             ):
                 return True
     return False
+
+
+def _alone_at_depth(
+    t: Target, depths: FloatArray, strong: Sequence[tuple[Target, FloatArray]], min_m: float
+) -> bool:
+    """Whether a weak target stands farther than `min_m` from every accepted target, at their
+    depth (within LONE_DEPTH_MARGIN_M of the accepted targets' depth span in each camera)."""
+    if not strong:
+        return False
+    pos = np.asarray(t.position, dtype=float)
+    if any(float(np.linalg.norm(np.asarray(s.position) - pos)) <= min_m for s, _ in strong):
+        return False
+    for c, z in zip(t.cameras, depths, strict=True):
+        zs = [float(d[s.cameras.index(c)]) for s, d in strong if c in s.cameras]
+        if not zs or not (
+            min(zs) - LONE_DEPTH_MARGIN_M <= float(z) <= max(zs) + LONE_DEPTH_MARGIN_M
+        ):
+            return False
+    return True
 
 
 def border_pixels(r: Region, width: int, height: int) -> int:
