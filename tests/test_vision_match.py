@@ -352,3 +352,19 @@ def test_a_weak_litchi_match_standing_alone_at_the_fruits_depth_is_kept() -> Non
     assert not _alone_at_depth(t, z + 0.1, accepted(lone + 0.05, 0.0), lone)  # behind them all
     assert not _alone_at_depth(t, z - 0.3, accepted(lone + 0.05, 0.0), lone)  # in front
     assert not _alone_at_depth(t, z, [], lone)  # nothing accepted: no depth to compare with
+
+
+def test_the_assignment_keeps_the_order_along_the_epipolar_line() -> None:
+    from vision.match import ORDER_BRANCHES, _assign_in_order
+
+    # two alike regions on one epipolar line in each camera, a0 left of a1 and b0 left of b1;
+    # the crossing pairing (a0-b1, a1-b0) has the greater summed overlap
+    score = np.array([[0.59, 0.71], [0.68, 0.54]])
+    dist = np.zeros((2, 2))
+    tol = np.full(2, 5.0)
+    coord = np.array([[0.0, 10.0], [0.0, 10.0]])
+    crossed = _assign_in_order(score, dist, tol, coord, coord, 0)
+    assert [(i, j) for i, j, _ in crossed] == [(0, 1)]  # the ordering removes the other pair
+    assert ORDER_BRANCHES > 0
+    kept = _assign_in_order(score, dist, tol, coord, coord, ORDER_BRANCHES)
+    assert sorted((i, j) for i, j, _ in kept) == [(0, 0), (1, 1)]

@@ -219,13 +219,37 @@ def _match_pair_rose(
         if ov >= p.min_overlap:
             # overlap first; the epipolar distance breaks ties
             score[i, j] = ov - 0.01 * dist[i, j] / tol[i]
-    rows, cols = linear_sum_assignment(-score)
-    pairs = [(int(i), int(j), float(score[i, j])) for i, j in zip(rows, cols, strict=True)]
-    pairs = [q for q in pairs if q[2] > 0]
-    # ordering constraint: matches on (nearly) the same epipolar line keep their order
-    coord_a = _line_coord(p0, p1, ua)  # position of a's centroids along b's epipolar direction
+    # position of a's centroids along b's epipolar direction, and of b's
+    coord_a = _line_coord(p0, p1, ua)
     coord_b = _line_coord(p0, p1, ub)
+    return _assign_in_order(score, dist, tol, coord_a, coord_b, ORDER_BRANCHES)
+
+
+# When the ordering constraint removes a pair of the assignment, the assignment is solved again
+# without the removed pair, and again without the pair that removed it (this deep), and the
+# order-respecting pairs of greatest summed score are kept: a wrong pairing of two alike
+# regions can win the assignment, and the ordering then removes the right pairs with it.
+# First looks (truth read for analysis only): litchi_default seeds 0-39, targets 654 -> 670,
+# within 25 mm of a fruit 616 -> 630, > 40 mm off 20 -> 18, clusters with a target within
+# 25 mm of one of their fruit 221 -> 224; rose_default seeds 0-19 with the harvest's settings:
+# the same targets.
+ORDER_BRANCHES = 3
+
+
+def _ordering_keep(
+    pairs: Sequence[tuple[int, int, float]],
+    dist: FloatArray,
+    tol: FloatArray,
+    coord_a: FloatArray,
+    coord_b: FloatArray,
+) -> tuple[list[bool], tuple[int, int] | None]:
+    """Ordering constraint: matches on (nearly) the same epipolar line keep their order.
+
+    Returns which pairs are kept (a pair crossing one of higher score is removed) and the first
+    removal (the higher-scoring pair, the removed pair), if any.
+    """
     keep = [True] * len(pairs)
+    first: tuple[int, int] | None = None
     order = sorted(range(len(pairs)), key=lambda k: -pairs[k][2])
     for x, y in itertools.combinations(order, 2):
         if not (keep[x] and keep[y]):
@@ -239,7 +263,36 @@ def _match_pair_rose(
         sb = np.sign(coord_b[i1, j1] - coord_b[i1, j2])
         if sa != 0 and sb != 0 and sa != sb:
             keep[y] = False  # y has the lower score (order is by descending score)
-    return [q for q, k in zip(pairs, keep, strict=True) if k]
+            if first is None:
+                first = (x, y)
+    return keep, first
+
+
+def _assign_in_order(
+    score: FloatArray,
+    dist: FloatArray,
+    tol: FloatArray,
+    coord_a: FloatArray,
+    coord_b: FloatArray,
+    branches: int,
+) -> list[tuple[int, int, float]]:
+    """The assignment of greatest score, then the ordering constraint (see ORDER_BRANCHES)."""
+    rows, cols = linear_sum_assignment(-score)
+    pairs = [(int(i), int(j), float(score[i, j])) for i, j in zip(rows, cols, strict=True)]
+    pairs = [q for q in pairs if q[2] > 0]
+    keep, first = _ordering_keep(pairs, dist, tol, coord_a, coord_b)
+    best = [q for q, k in zip(pairs, keep, strict=True) if k]
+    if first is None or branches <= 0:
+        return best
+    total = sum(q[2] for q in best)
+    for k in first:
+        i, j, _ = pairs[k]
+        without = score.copy()
+        without[i, j] = 0.0
+        alt = _assign_in_order(without, dist, tol, coord_a, coord_b, branches - 1)
+        if sum(q[2] for q in alt) > total + 1e-9:
+            best, total = alt, sum(q[2] for q in alt)
+    return best
 
 
 def match_rose(
