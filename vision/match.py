@@ -290,8 +290,9 @@ def _assign_in_order(
         without = score.copy()
         without[i, j] = 0.0
         alt = _assign_in_order(without, dist, tol, coord_a, coord_b, branches - 1)
-        if sum(q[2] for q in alt) > total + 1e-9:
-            best, total = alt, sum(q[2] for q in alt)
+        alt_total = sum(q[2] for q in alt)
+        if alt_total > total + 1e-9:
+            best, total = alt, alt_total
     return best
 
 

@@ -259,9 +259,8 @@ def run_pipeline(
         pix = np.stack([kept[k].pixels for k in ks])
         for k, one in zip(ks, triangulate_many([rig[c] for c in cam_ids], pix), strict=True):
             tris[k] = one
-    targets = []
-    weak: list[tuple[Target, Match, FloatArray]] = []  # with the depth in each matched camera
-    strong: list[tuple[Target, FloatArray]] = []
+    # (target, match, depth in each matched camera, agreement below min_agreement)
+    found: list[tuple[Target, Match, FloatArray, bool]] = []
     for mt, tri in zip(kept, tris, strict=True):
         assert tri is not None
         cams = [rig[c] for c in mt.cameras]
@@ -281,20 +280,17 @@ def run_pipeline(
                 pos = fitted
                 pix = np.vstack([c.project(pos[None])[0] for c in cams])
         target = Target(pos, mt.cameras, pix, tri.rms_px)
-        if p.align and mt.agreement < min_agreement:
-            weak.append((target, mt, depths))
-        else:
-            strong.append((target, depths))
-        targets.append(target)
-    if weak:
-        lone = LONE_MIN_M[crop] if p.lone_min_m is None else p.lone_min_m
-        dropped = {
-            id(t)
-            for t, mt, z in weak
-            if not _beside_accepted(segs, mt, t, z, strong)
-            and not (lone is not None and _alone_at_depth(t, z, strong, lone))
-        }
-        targets = [t for t in targets if id(t) not in dropped]
+        found.append((target, mt, depths, p.align and mt.agreement < min_agreement))
+    # A weak match stays when an accepted target stands beside it, or when it stands alone.
+    strong = [(t, z) for t, _, z, weak in found if not weak]
+    lone = LONE_MIN_M[crop] if p.lone_min_m is None else p.lone_min_m
+    targets = [
+        t
+        for t, mt, z, weak in found
+        if not weak
+        or _beside_accepted(segs, mt, t, z, strong)
+        or (lone is not None and _alone_at_depth(t, z, strong, lone))
+    ]
     t3 = time.perf_counter()
     timing = {
         "segment": (t1 - t0) * 1e3,
