@@ -11,6 +11,7 @@ Usage:
     python scripts/bench_vision.py realdata [--root tests/fixtures/tomato_plant_factory]
     python scripts/bench_vision.py timing DIR [--repeat 30]
     python scripts/bench_vision.py fruit2d DIR [DIR ...]
+    python scripts/bench_vision.py stems DIR [DIR ...]
 """
 
 from __future__ import annotations
@@ -273,6 +274,52 @@ def bench_fruit2d(dirs: list[Path]) -> None:
     )
 
 
+def bench_stems(dirs: list[Path]) -> None:
+    """Rose cut points from the stem the images show (`vision.stem`) against the prior's
+    (straight below the head, 1 cm deeper): the error to the true aim (ROSE_AIM_ABOVE_CUT_M
+    above the true cut point, along the stem) of every target within 25 mm of a bloom, with the
+    episode's vision parameters."""
+    from sim.episode import HARVEST_VISION
+    from sim.scenario import default_scenario
+    from sim.targets import ROSE_AIM_ABOVE_CUT_M, harvest_targets
+
+    plant = default_scenario("rose").plant
+    prior_err, stem_err, on_stem = [], [], []
+    for d in dirs:
+        rig, images, truth, crop = load_scene(d)
+        if crop != "rose":
+            raise SystemExit(f"{d}: stems needs a rose scene")
+        loc = run_pipeline(images, rig, crop, params=HARVEST_VISION)
+        views = (loc.segmentations, rig)
+        origin = (0.0, 0.0, 0.0)  # the arm stands at the world origin (sim.scene)
+        prior = harvest_targets(loc.targets, crop, plant, origin)
+        seen = harvest_targets(loc.targets, crop, plant, origin, views=views, images=images)
+        for a, b in zip(prior, seen, strict=True):
+            p = np.array(a.position)
+            bloom = min(truth, key=lambda t: float(np.linalg.norm(np.array(t["position"]) - p)))
+            if np.linalg.norm(np.array(bloom["position"]) - p) > MATCH_RADIUS_M:
+                continue
+            cut = np.array(bloom["cut_point"])
+            up = np.array(bloom["position"]) - cut
+            cut = cut + ROSE_AIM_ABOVE_CUT_M * up / np.linalg.norm(up)  # where both aim
+            prior_err.append(float(np.linalg.norm(np.array(a.cut) - cut)) * 1e3)
+            stem_err.append(float(np.linalg.norm(np.array(b.cut) - cut)) * 1e3)
+            on_stem.append(b.stem)
+    pe, se, m = np.array(prior_err), np.array(stem_err), np.array(on_stem, bool)
+    if not len(pe):
+        raise SystemExit("no targets near a bloom")
+    print(
+        f"targets {len(pe)}, cut on the seen stem {m.sum()} ({m.mean():.1%});"
+        f" cut-point error, prior: mean {pe.mean():.1f} mm, with stems: mean {se.mean():.1f} mm"
+    )
+    if m.any():
+        print(
+            f"  where the stem was seen: prior {pe[m].mean():.1f} mm (median"
+            f" {np.median(pe[m]):.1f}), stem {se[m].mean():.1f} mm (median {np.median(se[m]):.1f},"
+            f" max {se[m].max():.1f})"
+        )
+
+
 def one_thread_blas(argv: list[str] | None) -> None:
     """Re-run this script with OpenBLAS / OpenMP / MKL limited to one thread (read when numpy
     loads, so the process restarts once); nothing when already so or when called with argv."""
@@ -325,6 +372,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     f2 = sub.add_parser("fruit2d")
     f2.add_argument("dirs", nargs="+", type=Path)
+    st = sub.add_parser("stems")
+    st.add_argument("dirs", nargs="+", type=Path)
     t = sub.add_parser("timing")
     t.add_argument("dir", type=Path)
     t.add_argument("--repeat", type=int, default=30)
@@ -337,6 +386,8 @@ def main(argv: list[str] | None = None) -> int:
         bench_realdata(a.root)
     elif a.what == "fruit2d":
         bench_fruit2d(a.dirs)
+    elif a.what == "stems":
+        bench_stems(a.dirs)
     else:
         one_thread_blas(argv)
         bench_timing(a.dir, a.repeat)

@@ -22,7 +22,8 @@ from sim.scenario import PlantConfig
 from vision.camera import Rig
 from vision.match import region_at
 from vision.pipeline import Target
-from vision.segment import Segmentation
+from vision.segment import Segmentation, U8Array
+from vision.stem import StemParams, follow_stem, stem_axis
 
 # Fruit closer than this belong to one cluster [m]. Neighbouring fruit touch (~2 radii apart),
 # but the fruit found of one cluster often skip a hidden or unmatched one in between. First
@@ -53,6 +54,8 @@ LITCHI_AIM_UP_M = 0.0
 # the lower of the cameras' tops (both must see fruit there), and only ever raises the top of
 # the matched fruit, by TOP_MAX_RAISE_M at most (a cluster's height, the prior).
 TOP_REACH_M = 0.05
+# The rose stem follower's priors (vision.stem; its defaults are the rose's).
+STEM = StemParams()
 TOP_MAX_RAISE_M = 0.06
 
 
@@ -66,6 +69,8 @@ class HarvestTarget:
         members: Indices of the vision targets it was made from.
         cameras: Cameras that saw it (union over its members).
         reprojection_error_px: Largest reprojection error among its members [px].
+        stem: The cut point was placed on the stem seen in the images (rose), not at the
+            prior's place below the head.
     """
 
     position: tuple[float, float, float]
@@ -73,14 +78,48 @@ class HarvestTarget:
     members: tuple[int, ...]
     cameras: tuple[int, ...]
     reprojection_error_px: float
+    stem: bool = False
 
 
 def _vec(v: np.ndarray) -> tuple[float, float, float]:
     return (float(v[0]), float(v[1]), float(v[2]))
 
 
-def rose_targets(targets: Sequence[Target], plant: PlantConfig) -> list[HarvestTarget]:
-    """One harvest target per bloom: the cut point below the bloom centre (stems stand upright)."""
+Views = tuple[Sequence[Segmentation], Rig]
+
+
+def _stem_cut(t: Target, views: Views, images: Sequence[U8Array], drop: float) -> np.ndarray | None:
+    """The cut point on the bloom's stem as the images show it, `drop` below the head along
+    the stem's axis; None when fewer than two cameras show the stem."""
+    segs, rig = views
+    p = np.asarray(t.position, dtype=float)
+    lines = []
+    for c, px in zip(t.cameras, t.pixels, strict=True):
+        k = region_at(segs[c], px)
+        depth = float(rig[c].depth(p[None])[0])
+        if k < 0 or depth <= 0:
+            continue
+        line = follow_stem(images[c], segs[c].regions[k], px, float(rig[c].K[0, 0]) / depth)
+        if line is not None:
+            lines.append((c, line))
+    axis = stem_axis(rig, lines, p, STEM) if len(lines) >= 2 else None
+    if axis is None:
+        return None
+    return np.asarray(axis.point - drop * axis.direction)
+
+
+def rose_targets(
+    targets: Sequence[Target],
+    plant: PlantConfig,
+    views: Views | None = None,
+    images: Sequence[U8Array] | None = None,
+) -> list[HarvestTarget]:
+    """One harvest target per bloom: the cut point below the bloom centre.
+
+    With `views` and `images`, a bloom whose stem two cameras show is cut on that stem, along
+    its axis (a tilted head's stem runs off the vertical, `vision.stem`); the others below the
+    centre (stems stand upright).
+    """
     r = float(np.mean(plant.bloom_radius_m))
     # Bloom centre -> receptacle -> cut point, as the rose is built (sim/plants/rose.py):
     # receptacle at 0.5 r below the centre, 0.28 r tall, cut 3 cm below it.
@@ -88,19 +127,18 @@ def rose_targets(targets: Sequence[Target], plant: PlantConfig) -> list[HarvestT
     out = []
     for i, t in enumerate(targets):
         p = np.asarray(t.position, dtype=float)
+        on_stem = None if views is None or images is None else _stem_cut(t, views, images, drop)
         out.append(
             HarvestTarget(
                 position=_vec(p),
-                cut=_vec(p - np.array([0.0, 0.0, drop])),
+                cut=_vec(p - np.array([0.0, 0.0, drop]) if on_stem is None else on_stem),
                 members=(i,),
                 cameras=tuple(t.cameras),
                 reprojection_error_px=float(t.reprojection_error_px),
+                stem=on_stem is not None,
             )
         )
     return out
-
-
-Views = tuple[Sequence[Segmentation], Rig]
 
 
 def _top_in_view(
@@ -243,6 +281,7 @@ def harvest_targets(
     plant: PlantConfig,
     harvester_xyz: Sequence[float],
     views: Views | None = None,
+    images: Sequence[U8Array] | None = None,
 ) -> list[HarvestTarget]:
     """Harvest targets of a crop from the vision pipeline's targets.
 
@@ -253,9 +292,12 @@ def harvest_targets(
         harvester_xyz: Where the arm base stands (world frame) [m].
         views: The segmentations the targets came from and the rig (litchi: the cluster's
             top from the fruit masks); None: from the targets alone.
+        images: With `views`, the images (BGR) they were segmented from (rose: the cut point
+            on the stem the images show).
     """
     if crop == "rose":
-        units = rose_targets(targets, plant)
+        units = rose_targets(targets, plant, views, images)
     else:
         units = litchi_targets(targets, plant, views)
-    return [deeper(t, harvester_xyz, DEPTH_BIAS_M[crop]) for t in units]
+    # A cut point placed on the seen stem needs no allowance for the stem hidden behind.
+    return [t if t.stem else deeper(t, harvester_xyz, DEPTH_BIAS_M[crop]) for t in units]
