@@ -99,7 +99,7 @@ def _stem_cut(t: Target, views: Views, images: Sequence[U8Array], drop: float) -
         depth = float(rig[c].depth(p[None])[0])
         if k < 0 or depth <= 0:
             continue
-        line = follow_stem(images[c], segs[c].regions[k], px, float(rig[c].K[0, 0]) / depth)
+        line = follow_stem(images[c], segs[c].regions[k], px, float(rig[c].K[0, 0]) / depth, STEM)
         if line is not None:
             lines.append((c, line))
     axis = stem_axis(rig, lines, p, STEM) if len(lines) >= 2 else None

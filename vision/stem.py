@@ -149,13 +149,11 @@ def follow_stem(
     x0, y0, x1, _ = head.bbox
     uc = float(centre_px[0])
     band = max(2, round(p.start_m * px_per_m))
-    cols = np.arange(x0, x1)
-    near = np.abs(cols - uc) <= band
-    below = head.mask[:, near].any(axis=0) if near.any() else np.zeros(0, bool)
-    if not below.any():
-        return None
+    near = np.abs(np.arange(x0, x1) - uc) <= band
     # The head's lowest pixels under its centre: the bottom of the columns near the centre.
     rows_hit = np.flatnonzero(head.mask[:, near].any(axis=1))
+    if not len(rows_hit):
+        return None
     v_top = y0 + int(rows_hit[-1]) + 1 + round(p.skip_m * px_per_m)
     n_rows = max(4, round(p.length_m * px_per_m))
     h, w = image.shape[:2]
@@ -177,10 +175,13 @@ def follow_stem(
         lo = (u_lo + starts - 0.5).astype(np.float64)  # run edges [px]
         hi = (u_lo + ends - 0.5).astype(np.float64)
         if not us:
+            if k > n_rows // 3:
+                break  # no stem starts under the head
             # The first run: a stem's width, under the head's centre.
-            ok = (hi - lo >= w_lo) & (hi - lo <= w_hi) & (np.abs(0.5 * (lo + hi) - uc) <= band)
-            if ok.any() and k <= n_rows // 3:
-                j = int(np.argmin(np.where(ok, np.abs(0.5 * (lo + hi) - uc), np.inf)))
+            off = np.abs(0.5 * (lo + hi) - uc)
+            ok = (hi - lo >= w_lo) & (hi - lo <= w_hi) & (off <= band)
+            if ok.any():
+                j = int(np.argmin(np.where(ok, off, np.inf)))
                 us.append(0.5 * float(lo[j] + hi[j]))
                 vs.append(float(v_top + k))
                 whole.append(True)
@@ -204,9 +205,8 @@ def follow_stem(
     if len(us) < max(3, p.min_rows * n_rows):
         return None
     u, v = np.array(us), np.array(vs)
-    A = np.stack([np.ones_like(v), v - v[0]], axis=1)
-    (a, b), *_ = np.linalg.lstsq(A, u, rcond=None)
-    res = float(np.sqrt(np.mean((A @ np.array([a, b]) - u) ** 2)))
+    b, a = np.polyfit(v - v[0], u, 1)
+    res = float(np.sqrt(np.mean((a + b * (v - v[0]) - u) ** 2)))
     if res > p.max_residual_px or abs(np.degrees(np.arctan(b))) > p.max_tilt_deg:
         return None
     return StemLine(
