@@ -115,6 +115,8 @@ class HarvestConfig:
         transit_blend_s: With a transit radius, the move leaves for the next pose this long
             before it would come to rest in the transit pose (see
             :func:`robot.trajectory.plan_waypoints`), so the arm does not stop there [s].
+        approach_opening_m: Half-gap the jaws approach the stem with [m]; None: fully open.
+            Narrower jaws let fewer neighbouring stems in with the target's.
     """
 
     precut_offset_m: float = 0.08
@@ -129,8 +131,11 @@ class HarvestConfig:
     transit_radius_m: float | None = None
     carry_acceleration_scale: float = 1.0
     transit_blend_s: float = 0.0
+    approach_opening_m: float | None = None
 
     def __post_init__(self) -> None:
+        if self.approach_opening_m is not None and not self.approach_opening_m > 0:
+            raise RobotError("approach_opening_m must be > 0 [m] or None")
         if self.transit_blend_s < 0:
             raise RobotError("transit_blend_s must be >= 0 [s]")
         if not 0 < self.carry_acceleration_scale <= 1:
@@ -478,7 +483,8 @@ def _plan_with_pitch(
     pitch: float,
     cfg: HarvestConfig,
 ) -> HarvestPlan:
-    c_open, c_closed, dt = arm.clipper.open, arm.clipper.closed, cfg.dt
+    c_closed, dt = arm.clipper.closed, cfg.dt
+    c_open = _approach_opening(arm, cfg)
     d = approach_direction(arm, cut, pitch, yaw=float(q0[0]))
     precut = cut - cfg.precut_offset_m * d
     q_pre = _require(solve_ik(arm, precut, pitch, q0), "pre-cut", precut)
@@ -512,6 +518,17 @@ def _plan_with_pitch(
         q_cut=q_cut,
         q_drop=carry[-1].trajectory.q[-1, :4].copy(),
     )
+
+
+def _approach_opening(arm: Arm, cfg: HarvestConfig) -> float:
+    """The clipper command the jaws approach with [m]."""
+    opening = arm.clipper.open if cfg.approach_opening_m is None else cfg.approach_opening_m
+    if not arm.clipper.closed < opening <= arm.clipper.open:
+        raise RobotError(
+            f"approach_opening_m must be in ({arm.clipper.closed}, {arm.clipper.open}] [m], "
+            f"got {opening}"
+        )
+    return opening
 
 
 def _closed_pose(
@@ -595,7 +612,7 @@ def plan_regrip(
         back_m: How far to back off along the approach before coming in again [m] (>= 0).
         lateral_m: Where the jaws close, to the side of the last close [m], along the
             clipper's y axis (towards the left jaw); needs ``back_m`` > 0.
-        opening_m: Half-gap the jaws come in with [m]; None: fully open.
+        opening_m: Half-gap the jaws come in with [m]; None: the config's approach opening.
 
     Returns:
         The segments: ``reopen``, then ``back_off`` and ``narrow`` when asked, ``advance``,
@@ -610,10 +627,13 @@ def plan_regrip(
     if lateral_m != 0 and not back_m > 0:
         raise RobotError("a sideways regrip (lateral_m) must back off first (back_m > 0)")
     cfg = config
-    c_open, c_closed, dt = arm.clipper.open, arm.clipper.closed, cfg.dt
+    c_closed, dt = arm.clipper.closed, cfg.dt
+    c_open = _approach_opening(arm, cfg)
     opening = c_open if opening_m is None else float(opening_m)
-    if not c_closed < opening <= c_open:
-        raise RobotError(f"opening_m must be in ({c_closed}, {c_open}] [m], got {opening}")
+    if not c_closed < opening <= arm.clipper.open:
+        raise RobotError(
+            f"opening_m must be in ({c_closed}, {arm.clipper.open}] [m], got {opening}"
+        )
     q, cut, d = _closed_pose(arm, q_closed, pitch)
     side = arm.cut_pose(q)[:3, 1]
     goal = cut + advance_m * d + lateral_m * side
@@ -622,7 +642,7 @@ def plan_regrip(
         back = cartesian_line(arm, q, cut - back_m * d, pitch, cfg.line, dt)
         q = back.q[-1]
         segments.append(Segment("back_off", _with_clipper(back, c_open)))
-    if opening < c_open:
+    if opening != c_open:
         segments.append(Segment("narrow", _clipper_move(arm, q, c_open, opening, 0.0, dt)))
     advance = cartesian_line(arm, q, goal, pitch, cfg.line, dt)
     q_end = advance.q[-1]

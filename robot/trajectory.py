@@ -139,12 +139,26 @@ def ruckig_trajectory(
         inp.minimum_duration = float(min_duration)
     traj = ruckig.Trajectory(n)
     try:
-        result = ruckig.Ruckig(n).calculate(inp, traj)
+        result = _calculate(inp, traj)
     except (RuntimeError, ruckig.RuckigError) as exc:  # raised on invalid input
         raise RobotError(f"Ruckig rejected the input: {exc}") from exc
     if result != ruckig.Result.Working:
         raise RobotError(f"Ruckig found no trajectory ({result}) from {inp.current_position}")
     return traj
+
+
+# Ruckig 0.19.4 fails on some inputs that lie exactly on the border between two profile types
+# (a rest-to-rest move of 2 a^3 / j^2, e.g. 10 mm at a = 2 m/s^2, j = 40 m/s^3): a jerk limit
+# this much lower moves the input off the border and changes nothing measurable.
+_BORDER_JERK_SCALE = 1.0 - 1e-6
+
+
+def _calculate(inp: ruckig.InputParameter, traj: ruckig.Trajectory) -> ruckig.Result:
+    try:
+        return ruckig.Ruckig(inp.degrees_of_freedom).calculate(inp, traj)
+    except (RuntimeError, ruckig.RuckigError):
+        inp.max_jerk = [j * _BORDER_JERK_SCALE for j in inp.max_jerk]
+        return ruckig.Ruckig(inp.degrees_of_freedom).calculate(inp, traj)
 
 
 def sample(traj: ruckig.Trajectory, dt: float = CONTROL_DT) -> JointTrajectory:

@@ -132,6 +132,26 @@ def test_a_regrip_backs_off_narrows_and_closes_deeper(arm: Arm, plan: HarvestPla
         plan_regrip(arm, plan.q_cut, plan.pitch, cfg, opening_m=0.5)
 
 
+def test_the_jaws_approach_with_the_configured_opening(arm: Arm, q_drop: np.ndarray) -> None:
+    cfg = HarvestConfig(approach_opening_m=0.02)
+    narrow = plan_harvest(arm, q_drop, BLOOM, DROP, config=cfg)
+    assert narrow.segment("to_precut").clipper[-1] == pytest.approx(0.02)
+    assert np.all(narrow.segment("approach").clipper == pytest.approx(0.02))
+    close = narrow.segment("close").clipper
+    assert close[0] == pytest.approx(0.02) and close[-1] == pytest.approx(arm.clipper.closed)
+    # a narrower opening closes sooner; the bin still opens the jaws fully
+    wide = plan_harvest(arm, q_drop, BLOOM, DROP)
+    assert narrow.segment("close").duration < wide.segment("close").duration
+    assert narrow.segment("open").clipper[-1] == pytest.approx(arm.clipper.open)
+    # a regrip without its own opening comes in with the configured one
+    regrip = plan_regrip(arm, narrow.q_cut, narrow.pitch, cfg, advance_m=0.01)
+    assert {s.label: s for s in regrip}["advance"].clipper[0] == pytest.approx(0.02)
+    with pytest.raises(RobotError, match="approach_opening_m"):
+        plan_harvest(arm, q_drop, BLOOM, DROP, config=HarvestConfig(approach_opening_m=0.05))
+    with pytest.raises(RobotError, match="approach_opening_m"):
+        HarvestConfig(approach_opening_m=0.0)
+
+
 def test_mujoco_tracks_the_plan_within_3_mm(arm: Arm, plan: HarvestPlan) -> None:
     """Play the plan through the position servos of assets/arm/arm.xml (MuJoCo)."""
     model = mujoco.MjModel.from_xml_path(str(arm.mjcf_path))

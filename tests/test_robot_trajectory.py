@@ -70,6 +70,20 @@ def test_time_optimal_duration_of_a_single_joint() -> None:
     assert trajectory_duration([0.0], [d], limits) == pytest.approx(d / v + v / a + a / j)
 
 
+def test_a_move_on_the_border_of_two_profile_types_is_planned() -> None:
+    """Ruckig 0.19.4 raises on a rest-to-rest move a hair longer than 2 a^3 / j^2 (a regrip's
+    10 mm advance on the Cartesian line limits); the planner must still give that move."""
+    a, j = 2.0, 40.0
+    limits = JointLimits(np.array([0.25]), np.array([a]), np.array([j]))
+    d = 0.01000000000000001  # 2 a^3 / j^2 = 0.01, as 0.05 + 0.01 - 0.05 gives it
+    traj = plan_trajectory([0.0], [d], limits)
+    assert traj.q[-1, 0] == pytest.approx(d, abs=1e-9)
+    # jerk up, down, down, up: 4 a / j (the sampled trajectory ends within a control period)
+    assert trajectory_duration([0.0], [d], limits) == pytest.approx(4 * a / j, rel=1e-4)
+    assert traj.duration == pytest.approx(4 * a / j, abs=1.5 * CONTROL_DT)
+    _assert_within(traj, limits)
+
+
 def test_waypoints_pass_every_waypoint(arm: Arm) -> None:
     limits = arm.limits
     waypoints = [np.array([0.5, 0.3, -0.5, 0.2]), np.array([-0.5, 1.0, -1.0, 0.0]), np.zeros(4)]
