@@ -22,9 +22,10 @@ from vision.pipeline import (
     border_pixels,
     localize,
     plausible_match,
+    run_pipeline,
 )
-from vision.segment import Region, Segmentation
-from vision.synthetic import line_rig, make_scene, render_rig
+from vision.segment import Region, Segmentation, split_in_two
+from vision.synthetic import Scene, Sphere, hsv_to_bgr, line_rig, make_scene, render_rig
 
 
 def _disc(centre: np.ndarray, radius: float) -> Region:
@@ -291,6 +292,43 @@ def test_plausibility_rejects_merged_and_border_cut_regions() -> None:
     assert border_pixels(cut, cam.width, cam.height) > 0.0
     assert not check(cut)
     assert check(_disc(np.array([centre[0], cam.height - 40.0]), 0.02 * f / 0.9))
+
+
+def test_a_region_splits_in_two_at_its_waist() -> None:
+    a, b = np.array([200.0, 150.0]), np.array([236.0, 162.0])  # discs of 24 px, 38 px apart
+    both = _disc(a, 24.0)
+    other = _disc(b, 24.0)
+    x0, y0 = min(both.bbox[0], other.bbox[0]), min(both.bbox[1], other.bbox[1])
+    x1, y1 = max(both.bbox[2], other.bbox[2]), max(both.bbox[3], other.bbox[3])
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    mask = (np.hypot(xx - a[0], yy - a[1]) <= 24) | (np.hypot(xx - b[0], yy - b[1]) <= 24)
+    merged = Region(np.zeros(2), (x0, y0, x1, y1), int(mask.sum()), mask, 30.0)
+    parts = split_in_two(merged)
+    assert parts is not None
+    got = sorted((p.centroid for p in parts), key=lambda c: c[0])
+    assert np.linalg.norm(got[0] - a) < 5.0 and np.linalg.norm(got[1] - b) < 5.0
+    assert sum(p.area for p in parts) == merged.area
+
+
+def test_two_blooms_merged_in_both_views_give_two_targets() -> None:
+    # one bloom half behind the other and 12 mm higher: one region in each view, too large for
+    # a bloom at its depth, and no neck for the erosion split
+    a = Sphere(np.array([-0.02, 0.95, 0.0]), 0.025, hsv_to_bgr(340, 0.7, 0.9), 0.0)
+    b = Sphere(np.array([0.02, 0.99, 0.012]), 0.025, hsv_to_bgr(355, 0.5, 0.9), 1.0)
+    light = np.array([0.0, -1.0, 0.5]) / np.sqrt(1.25)
+    scene = Scene("rose", (a, b), (), light, 0.9, 0.35, hsv_to_bgr(40, 0.35, 0.3))
+    rig = line_rig(2, 0.1)
+    images = [v.image for v in render_rig(scene, rig, np.random.default_rng(0))]
+    centres = np.array([a.centre, b.centre])
+
+    def found(split: bool) -> list[float]:
+        params = PipelineParams(split_merged=split)
+        targets = run_pipeline(images, rig, "rose", params=params).targets
+        return [float(np.linalg.norm(centres - t.position, axis=1).min()) for t in targets]
+
+    assert found(False) == []  # the merged target is rejected by its size
+    err = found(True)
+    assert len(err) == 2 and max(err) < 0.012  # measured 7.8 and 6.5 mm
 
 
 def test_litchi_takes_its_own_silhouette_agreement() -> None:

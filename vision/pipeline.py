@@ -17,7 +17,14 @@ import numpy as np
 from vision.camera import FloatArray, Rig
 from vision.errors import VisionError
 from vision.match import AlignParams, Match, get_matcher, refine_match
-from vision.segment import SEGMENTERS, Region, Segmentation, U8Array, segment_litchi_views
+from vision.segment import (
+    SEGMENTERS,
+    Region,
+    Segmentation,
+    U8Array,
+    segment_litchi_views,
+    split_in_two,
+)
 from vision.shape import BloomFit, BloomFitParams, fit_bloom
 from vision.triangulate import Triangulation, triangulate_many
 
@@ -147,6 +154,10 @@ class PipelineParams:
             less than this fraction of their convex hull's (a bloom cut by an occluder). Off
             (0): at 0.95, rose_default 0-7 / 8-15 mean error 4.74 -> 4.60 / 4.98 -> 4.79 mm,
             same recall and precision, +8 ms per pair (a fit for most targets).
+        split_merged: A stereo match rejected because its regions are too large for one
+            bloom in both views is split: each region in two (`vision.segment.split_in_two`),
+            the halves paired across the views by the lower reprojection error, and each half
+            pair kept when it passes the checks. None: the crop's default (`SPLIT_MERGED`).
     """
 
     max_reprojection_px: float = 4.0
@@ -163,6 +174,7 @@ class PipelineParams:
     bloom_fit: BloomFitParams = field(default_factory=BloomFitParams)
     max_fits: int = 1
     fit_below_solidity: float = 0.0
+    split_merged: bool | None = None
 
 
 # Per crop, the defaults of PipelineParams.edges / max_size_m / max_border_frac / fit_cut
@@ -172,6 +184,17 @@ CROP_CHECKS: Mapping[str, tuple[bool, float, float, bool]] = {
     "rose": (True, 0.05, 1.0, True),
     "litchi": (False, np.inf, np.inf, False),
 }
+
+
+# Per crop, the default of PipelineParams.split_merged (docs/vision.md).
+SPLIT_MERGED: Mapping[str, bool] = {"rose": True, "litchi": False}
+# Two blooms' centres stand at least about a bloom's diameter apart: a half of a merged region
+# nearer than this to a target of its own is a duplicate of it [m].
+SPLIT_MIN_SEP_M = 0.035
+# The halves' centroids of two merged blooms correspond, and so lie on each other's epipolar
+# lines; the halves of three or more merged blooms need not (rose scenes: kept halves 0.0-1.4
+# px, the halves that fell between blooms 0.9-2.2 px) [px].
+SPLIT_MAX_RMS_PX = 1.5
 
 
 @dataclass(frozen=True)
@@ -228,6 +251,7 @@ def run_pipeline(
         max_border_frac=max_border if p.max_border_frac is None else p.max_border_frac,
         fit_cut=fit_cut if p.fit_cut is None else p.fit_cut,
     )
+    split_merged = SPLIT_MERGED[crop] if p.split_merged is None else p.split_merged
     # with the cut-bloom fit, the border check applies only to targets the fit cannot centre
     p_check = replace(p, max_border_frac=np.inf) if p.fit_cut else p
     # with the ends giving the disparity, the alignment only measures the agreement: coarser
@@ -261,6 +285,7 @@ def run_pipeline(
             tris[k] = one
     # (target, match, depth in each matched camera, agreement below min_agreement)
     found: list[tuple[Target, Match, FloatArray, bool]] = []
+    halves: list[tuple[Target, Match, FloatArray, bool]] = []  # of merged blooms (split_merged)
     for mt, tri in zip(kept, tris, strict=True):
         assert tri is not None
         cams = [rig[c] for c in mt.cameras]
@@ -270,6 +295,9 @@ def run_pipeline(
         if np.any(depths < p.near_m) or np.any(depths > p.far_m):
             continue
         if not plausible_match(segs, rig, mt, depths, p_check):
+            if split_merged:
+                parts = _split_merged(segs, rig, mt, tri, depths, p)
+                halves += [(t, mt, z, False) for t, z in parts]
             continue
         pos, pix = tri.position, mt.pixels
         if p.fit_cut:
@@ -281,6 +309,13 @@ def run_pipeline(
                 pix = np.vstack([c.project(pos[None])[0] for c in cams])
         target = Target(pos, mt.cameras, pix, tri.rms_px)
         found.append((target, mt, depths, p.align and mt.agreement < min_agreement))
+    # A half of a merged region that lies on a bloom matched on its own is that bloom again.
+    whole = [np.asarray(t.position) for t, *_ in found]
+    found += [
+        h
+        for h in halves
+        if all(np.linalg.norm(np.asarray(h[0].position) - q) > SPLIT_MIN_SEP_M for q in whole)
+    ]
     # A weak match stays when an accepted target stands beside it, or when it stands alone.
     strong = [(t, z) for t, _, z, weak in found if not weak]
     lone = LONE_MIN_M[crop] if p.lone_min_m is None else p.lone_min_m
@@ -375,6 +410,59 @@ def plausible_match(
         if border_pixels(r, cam.width, cam.height) > limit:
             return False
     return True
+
+
+def _oversize(r: Region, f: float, z: float, p: PipelineParams) -> bool:
+    return p.max_size_m is not None and np.sqrt(r.area) * z / f > p.max_size_m
+
+
+def _split_merged(
+    segs: Sequence[Segmentation],
+    rig: Rig,
+    mt: Match,
+    tri: Triangulation,
+    depths: FloatArray,
+    p: PipelineParams,
+) -> list[tuple[Target, FloatArray]]:
+    """Targets of the two blooms merged in a stereo match's regions (see `split_merged`).
+
+    Halves nearer than `SPLIT_MIN_SEP_M` to each other are one large bloom: its target is the
+    whole match's.
+    """
+    if len(mt.cameras) != 2 or min(mt.regions) < 0:
+        return []
+    cams = [rig[c] for c in mt.cameras]
+    regions = [segs[c].regions[k] for c, k in zip(mt.cameras, mt.regions, strict=True)]
+    if not all(
+        _oversize(r, float(c.K[0, 0]), float(z), p)
+        for r, c, z in zip(regions, cams, depths, strict=True)
+    ):
+        return []
+    a, b = split_in_two(regions[0]), split_in_two(regions[1])
+    if a is None or b is None:
+        return []
+    # every half of a with every half of b at once; the pairing of lower reprojection wins
+    ij = ((0, 0), (1, 1), (0, 1), (1, 0))
+    tris = triangulate_many(cams, np.array([[a[i].centroid, b[j].centroid] for i, j in ij]))
+    pairs = [(a[i], b[j], t) for (i, j), t in zip(ij, tris, strict=True)]
+    best = min(pairs[:2], pairs[2:], key=lambda two: max(t.rms_px for *_, t in two))
+    out = []
+    for ra, rb, half in best:
+        if not np.all(np.isfinite(half.position)) or half.rms_px > SPLIT_MAX_RMS_PX:
+            continue
+        z = np.array([c.depth(half.position[None])[0] for c in cams])
+        if np.any(z < p.near_m) or np.any(z > p.far_m):
+            continue
+        if any(
+            _oversize(r, float(c.K[0, 0]), float(zi), p)
+            for r, c, zi in zip((ra, rb), cams, z, strict=True)
+        ):
+            continue
+        pix = np.array([ra.centroid, rb.centroid])
+        out.append((Target(half.position, mt.cameras, pix, half.rms_px), z))
+    if len(out) == 2 and np.linalg.norm(out[0][0].position - out[1][0].position) < SPLIT_MIN_SEP_M:
+        return [(Target(tri.position, mt.cameras, mt.pixels, tri.rms_px), depths)]
+    return out
 
 
 def solidity(r: Region) -> float:

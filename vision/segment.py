@@ -635,6 +635,35 @@ def _region(mask: BoolArray, x0: int, y0: int) -> Region | None:
     )
 
 
+def split_in_two(region: Region, iterations: int = 10) -> tuple[Region, Region] | None:
+    """Two parts of a region by 2-means on its pixel coordinates (deterministic).
+
+    For two blooms merged into one region with no neck the erosion split can cut (one in
+    front of the other): the parts start as the two sides of the region's long axis. None when
+    a part would hold less than a quarter of the region.
+    """
+    ys, xs = np.nonzero(region.mask)
+    P = np.stack([xs, ys], axis=1).astype(np.float32)
+    centred = P - P.mean(axis=0)
+    _, vecs = np.linalg.eigh(np.cov(centred.T))
+    start = (centred @ vecs[:, -1] > 0).astype(np.int32)[:, None]
+    crit = (cv2.TERM_CRITERIA_MAX_ITER + cv2.TERM_CRITERIA_EPS, iterations, 1e-3)
+    _, labels, _ = cv2.kmeans(P, 2, start, crit, 1, cv2.KMEANS_USE_INITIAL_LABELS)
+    side = labels.ravel() == 1
+    if min(int(side.sum()), int((~side).sum())) < 0.25 * len(P):
+        return None
+    x0, y0 = region.bbox[:2]
+    parts = []
+    for s in (False, True):
+        m = np.zeros_like(region.mask)
+        m[ys[side == s], xs[side == s]] = True
+        r = _region(m, x0, y0)
+        if r is None:
+            return None
+        parts.append(r)
+    return parts[0], parts[1]
+
+
 def _split_discs(mask: U8Array, p: LitchiParams) -> list[BoolArray]:
     """Split one component (0/1 crop) into round fruit by a greedy cover with inscribed discs.
 

@@ -75,7 +75,7 @@ class Rendering:
     visible_fraction: FloatArray
 
 
-def _hsv_to_bgr(h_deg: float, s: float, v: float) -> FloatArray:
+def hsv_to_bgr(h_deg: float, s: float, v: float) -> FloatArray:
     px = np.array([[[int(h_deg / 2) % 180, int(s * 255), int(v * 255)]]], dtype=np.uint8)
     return np.asarray(cv2.cvtColor(px, cv2.COLOR_HSV2BGR)[0, 0] / 255.0, dtype=np.float64)
 
@@ -115,11 +115,11 @@ def make_scene(
         if crop == "rose":
             r = float(rng.uniform(0.025, 0.04))
             hue = float(rng.choice([rng.uniform(300, 345), rng.uniform(345, 365)])) % 360
-            col = _hsv_to_bgr(hue, float(rng.uniform(0.45, 0.85)), float(rng.uniform(0.75, 0.95)))
+            col = hsv_to_bgr(hue, float(rng.uniform(0.45, 0.85)), float(rng.uniform(0.75, 0.95)))
         else:
             r = float(rng.uniform(0.014, 0.02))
             hue = float(rng.uniform(350, 368)) % 360
-            col = _hsv_to_bgr(hue, float(rng.uniform(0.7, 0.9)), float(rng.uniform(0.65, 0.9)))
+            col = hsv_to_bgr(hue, float(rng.uniform(0.7, 0.9)), float(rng.uniform(0.65, 0.9)))
         p = c + (rng.random(3) - 0.5) * ext
         if all(np.linalg.norm(p - b.centre) >= min_separation * (r + b.radius) for b in blooms):
             blooms.append(Sphere(p, r, col, float(rng.uniform(0, 2 * np.pi))))
@@ -136,9 +136,9 @@ def make_scene(
         w -= u * (w @ u)
         w /= np.linalg.norm(w)
         if twig:
-            col = _hsv_to_bgr(float(rng.uniform(20, 40)), 0.5, float(rng.uniform(0.3, 0.5)))
+            col = hsv_to_bgr(float(rng.uniform(20, 40)), 0.5, float(rng.uniform(0.3, 0.5)))
         else:
-            col = _hsv_to_bgr(
+            col = hsv_to_bgr(
                 float(rng.uniform(70, 140)),
                 float(rng.uniform(0.4, 0.8)),
                 float(rng.uniform(0.35, 0.7)),
@@ -153,7 +153,7 @@ def make_scene(
         light_dir=ld / np.linalg.norm(ld),
         light=float(rng.uniform(0.75, 1.0) if day else rng.uniform(0.22, 0.35)),
         ambient=float(rng.uniform(0.3, 0.4) if day else rng.uniform(0.1, 0.15)),
-        background_bgr=_hsv_to_bgr(float(rng.uniform(20, 60)), 0.35, float(rng.uniform(0.25, 0.4))),
+        background_bgr=hsv_to_bgr(float(rng.uniform(20, 60)), 0.35, float(rng.uniform(0.25, 0.4))),
     )
 
 
