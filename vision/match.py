@@ -250,18 +250,19 @@ def _ordering_keep(
     """
     keep = [True] * len(pairs)
     first: tuple[int, int] | None = None
+    if len(pairs) < 2:
+        return keep, first
+    i = np.array([q[0] for q in pairs])
+    j = np.array([q[1] for q in pairs])
+    # crossing[x, y]: x and y lie on (nearly) the same epipolar line, and their order along it
+    # in a (measured in a's own image, via x's direction) differs from their order in b
+    near = dist[i[:, None], j[None, :]] <= tol[i][:, None]
+    sa = np.sign(coord_a[i, i][:, None] - coord_a[i[:, None], i[None, :]])
+    sb = np.sign(coord_b[i, j][:, None] - coord_b[i[:, None], j[None, :]])
+    crossing = (near & near.T & (sa != 0) & (sb != 0) & (sa != sb)).tolist()
     order = sorted(range(len(pairs)), key=lambda k: -pairs[k][2])
     for x, y in itertools.combinations(order, 2):
-        if not (keep[x] and keep[y]):
-            continue
-        (i1, j1, _), (i2, j2, _) = pairs[x], pairs[y]
-        same_line = dist[i1, j2] <= tol[i1] and dist[i2, j1] <= tol[i2]
-        if not same_line:
-            continue
-        # order of a's points along the line (measured in a's own image, via the same direction)
-        sa = np.sign(coord_a[i1, i1] - coord_a[i1, i2])
-        sb = np.sign(coord_b[i1, j1] - coord_b[i1, j2])
-        if sa != 0 and sb != 0 and sa != sb:
+        if keep[x] and keep[y] and crossing[x][y]:
             keep[y] = False  # y has the lower score (order is by descending score)
             if first is None:
                 first = (x, y)
