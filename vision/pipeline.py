@@ -14,7 +14,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from vision.camera import FloatArray, Rig
+from vision.camera import Camera, FloatArray, Rig
 from vision.errors import VisionError
 from vision.match import AlignParams, Match, get_matcher, refine_match
 from vision.segment import (
@@ -292,7 +292,7 @@ def run_pipeline(
         if not np.all(np.isfinite(tri.position)) or tri.rms_px > p.max_reprojection_px:
             continue
         depths = np.array([c.depth(tri.position[None])[0] for c in cams])
-        if np.any(depths < p.near_m) or np.any(depths > p.far_m):
+        if not _in_range(depths, p):
             continue
         if not plausible_match(segs, rig, mt, depths, p_check):
             if split_merged:
@@ -403,7 +403,7 @@ def plausible_match(
             continue
         r = segs[c].regions[k]
         cam = rig[c]
-        if p.max_size_m is not None and np.sqrt(r.area) * z / cam.K[0, 0] > p.max_size_m:
+        if _oversize(r, cam, float(z), p):
             return False
         diameter = 2.0 * np.sqrt(r.area / np.pi)
         limit = np.inf if p.max_border_frac is None else p.max_border_frac * diameter
@@ -412,8 +412,13 @@ def plausible_match(
     return True
 
 
-def _oversize(r: Region, f: float, z: float, p: PipelineParams) -> bool:
-    return p.max_size_m is not None and np.sqrt(r.area) * z / f > p.max_size_m
+def _oversize(r: Region, cam: Camera, z: float, p: PipelineParams) -> bool:
+    """Whether a region is larger than `max_size_m` at depth z (sqrt(area), back-projected)."""
+    return p.max_size_m is not None and np.sqrt(r.area) * z / cam.K[0, 0] > p.max_size_m
+
+
+def _in_range(depths: FloatArray, p: PipelineParams) -> bool:
+    return bool(np.all(depths >= p.near_m) and np.all(depths <= p.far_m))
 
 
 def _split_merged(
@@ -433,10 +438,7 @@ def _split_merged(
         return []
     cams = [rig[c] for c in mt.cameras]
     regions = [segs[c].regions[k] for c, k in zip(mt.cameras, mt.regions, strict=True)]
-    if not all(
-        _oversize(r, float(c.K[0, 0]), float(z), p)
-        for r, c, z in zip(regions, cams, depths, strict=True)
-    ):
+    if not all(_oversize(r, c, float(z), p) for r, c, z in zip(regions, cams, depths, strict=True)):
         return []
     a, b = split_in_two(regions[0]), split_in_two(regions[1])
     if a is None or b is None:
@@ -451,11 +453,8 @@ def _split_merged(
         if not np.all(np.isfinite(half.position)) or half.rms_px > SPLIT_MAX_RMS_PX:
             continue
         z = np.array([c.depth(half.position[None])[0] for c in cams])
-        if np.any(z < p.near_m) or np.any(z > p.far_m):
-            continue
-        if any(
-            _oversize(r, float(c.K[0, 0]), float(zi), p)
-            for r, c, zi in zip((ra, rb), cams, z, strict=True)
+        if not _in_range(z, p) or any(
+            _oversize(r, c, float(zi), p) for r, c, zi in zip((ra, rb), cams, z, strict=True)
         ):
             continue
         pix = np.array([ra.centroid, rb.centroid])
