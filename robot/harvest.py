@@ -598,7 +598,8 @@ def plan_regrip(
     """Open the jaws and close them again on the stem, after a close that went wrong.
 
     The clipper's encoder tells two failures apart: jaws shut on nothing (the stem stands
-    deeper than estimated: ``advance_m`` reaches for it) and jaws stopped wide (a neighbouring
+    deeper than estimated, or nearer, in the throat behind the pads: ``advance_m`` reaches
+    for it) and jaws stopped wide (a neighbouring
     stem is between them as well: back off ``back_m`` out of the stems, come in again centred
     ``lateral_m`` to the side with the jaws only ``opening_m`` open, so that they pass outside
     it).
@@ -608,7 +609,7 @@ def plan_regrip(
         q_closed: The pose the jaws closed in [rad] (a planned pose on a line of ``pitch``).
         pitch: The approach pitch [rad].
         config: Speeds and dwells.
-        advance_m: How much deeper than before the jaws close [m] (>= 0).
+        advance_m: How much deeper than before the jaws close [m]; negative: nearer.
         back_m: How far to back off along the approach before coming in again [m] (>= 0).
         lateral_m: Where the jaws close, to the side of the last close [m], along the
             clipper's y axis (towards the left jaw); needs ``back_m`` > 0.
@@ -620,10 +621,10 @@ def plan_regrip(
 
     Raises:
         PlanningError: A point of the lines is out of reach.
-        RobotError: Negative distances, or an opening outside the clipper's range.
+        RobotError: A negative back-off, or an opening outside the clipper's range.
     """
-    if advance_m < 0 or back_m < 0:
-        raise RobotError(f"advance_m and back_m must be >= 0 [m], got {advance_m}, {back_m}")
+    if back_m < 0:
+        raise RobotError(f"back_m must be >= 0 [m], got {back_m}")
     if lateral_m != 0 and not back_m > 0:
         raise RobotError("a sideways regrip (lateral_m) must back off first (back_m > 0)")
     cfg = config

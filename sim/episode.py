@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -90,9 +90,17 @@ RETRY_CONFIG = replace(HARVEST_CONFIG, pitches=(0.3, -0.3, 0.6, 0.0, -0.6, 0.9))
 MAX_REGRIPS = 2
 EMPTY_GAP_M = 0.0003
 WIDE_GAP_M = 0.003
-# Shut on nothing: reach this much deeper (the stem stands deeper than the cameras' view of the
-# bloom suggests; DEPTH_BIAS_M in sim.targets is the mean of that, the probe takes the spread).
-PROBE_STEP_M = 0.015
+# Shut on nothing: close again this much deeper [m], per crop, one step per such close of an
+# attempt (the last step repeats). A rose stem stands deeper than the cameras' view of the bloom
+# suggests (DEPTH_BIAS_M in sim.targets is the mean of that, the probe takes the spread), and
+# the plant is rigid. A litchi twig hangs free: of 52 closes that shut on nothing on
+# litchi_default seeds 0-39 (truth read for analysis only), the twig stood in the throat behind
+# the pads in 34 (median 30 mm nearer than the cut point), beyond the pads' tips in 10 (+45..
+# +50 mm). So the litchi probe first closes 15 mm nearer, then 30 mm deeper than the first
+# close (where the rose probe's two steps end). litchi_default, harvested before -> after:
+# seeds 0-19 104 -> 104, 20-39 98 -> 104, 40-59 94 -> 96 of 120 (docs/harvest.md).
+PROBE_STEPS_M: Mapping[str, tuple[float, ...]] = {"rose": (0.015,), "litchi": (-0.015, 0.045)}
+PROBE_STEP_M = PROBE_STEPS_M["rose"][0]
 # Shut on nothing with the jaw pair's centre farther than this off the centre line: one jaw was
 # held by the stem at that side [m].
 SHIFT_M = 0.006
@@ -258,14 +266,18 @@ def _encoders(w: _World) -> tuple[float, float, float]:
     return gap, left, right
 
 
-def _regrip_for(gap_m: float, left_m: float, right_m: float) -> dict[str, float] | None:
+def _regrip_for(
+    gap_m: float, left_m: float, right_m: float, probe_m: float = PROBE_STEP_M
+) -> dict[str, float] | None:
     """What to try after a close, from the clipper's encoders [m]; None: the close looks right.
 
     Args:
         gap_m: Mean half-gap of the jaws.
         left_m, right_m: Each jaw's slide (where its pad stopped).
+        probe_m: How much deeper to close again when the jaws shut on nothing (`PROBE_STEPS_M`).
 
-    Jaws shut on nothing: the stem stands deeper than estimated, reach deeper; if one jaw was
+    Jaws shut on nothing: the stem stands deeper (or, for a hanging twig, nearer) than
+    estimated, reach there by `probe_m`; if one jaw was
     held back while the other swung across (the floating pair ended far off the centre line),
     the stem that held it stands on that side: come in again centred there. Jaws stopped wider
     than any bloom stem: a second stem is between them; the one nearer the clipper's centre
@@ -275,8 +287,8 @@ def _regrip_for(gap_m: float, left_m: float, right_m: float) -> dict[str, float]
     if gap_m < EMPTY_GAP_M:
         shift = 0.5 * (left_m - right_m)  # the pair's centre, clipper y (+ towards the left)
         if abs(shift) <= SHIFT_M:
-            return {"advance_m": PROBE_STEP_M}
-        return {"advance_m": PROBE_STEP_M, "back_m": REGRIP_BACK_M, "lateral_m": shift}
+            return {"advance_m": probe_m}
+        return {"advance_m": probe_m, "back_m": REGRIP_BACK_M, "lateral_m": shift}
     if gap_m <= WIDE_GAP_M:
         return None
     # Pad faces (clipper y, + towards the left jaw) and the centres of what they touch.
@@ -288,7 +300,12 @@ def _regrip_for(gap_m: float, left_m: float, right_m: float) -> dict[str, float]
 
 
 def _execute(
-    w: _World, plan: HarvestPlan, drop: np.ndarray, cfg: HarvestConfig, time_limit_s: float
+    w: _World,
+    plan: HarvestPlan,
+    drop: np.ndarray,
+    cfg: HarvestConfig,
+    time_limit_s: float,
+    probes: Sequence[float] = PROBE_STEPS_M["rose"],
 ) -> tuple[list[int], bool, int]:
     """Run a plan in MuJoCo, regripping while the clipper's encoder says the close went wrong.
 
@@ -305,11 +322,12 @@ def _execute(
     if not run(plan.segments[:3]):  # to_precut, approach, close
         return cuts, False, 0
     carry = plan.segments[3:]
-    q_closed, regrips = plan.q_cut, 0
+    q_closed, regrips, shut = plan.q_cut, 0, 0
     while regrips < MAX_REGRIPS:
-        how = _regrip_for(*_encoders(w))
+        how = _regrip_for(*_encoders(w), probe_m=probes[min(shut, len(probes) - 1)])
         if how is None:
             break
+        shut += "advance_m" in how
         try:
             regrip = plan_regrip(w.arm, q_closed, plan.pitch, cfg, **how)
             q_next = regrip[-1].trajectory.q[-1, :4]
@@ -643,7 +661,9 @@ def _run(
                 w.wall["planning"] += time.perf_counter() - t0
                 continue
             w.wall["planning"] += time.perf_counter() - t0
-            cuts, finished, attempt.regrips = _execute(w, plan, drop, cfg, limit)
+            cuts, finished, attempt.regrips = _execute(
+                w, plan, drop, cfg, limit, PROBE_STEPS_M[crop]
+            )
             attempt.cut = cuts
             if not finished:
                 timed_out = True

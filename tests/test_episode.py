@@ -20,13 +20,15 @@ from sim.truth import scene_truth
 SMALL = {"plant": {"blooms": 3}, "episode": {"time_limit_s": 40.0}}
 
 
-def _world(seed: int = 0) -> tuple[E._World, list]:
-    scenario = scenario_from_dict(SMALL)
+def _world(seed: int = 0, crop: str = "rose") -> tuple[E._World, list]:
+    scenario = scenario_from_dict({**SMALL, "crop": crop})
     w = E._setup(scenario, seed, video=False)
     return w, scene_truth(w.model, w.data, w.scene, None)
 
 
-def _run_plan(w: E._World, cut_world: np.ndarray) -> tuple[list[int], int]:
+def _run_plan(
+    w: E._World, cut_world: np.ndarray, probes: tuple[float, ...] = E.PROBE_STEPS_M["rose"]
+) -> tuple[list[int], int]:
     """Plan and execute one harvest; the stems cut and the regrips the encoders asked for."""
     drop = E._drop_position(w)
     plan = plan_harvest(
@@ -37,7 +39,7 @@ def _run_plan(w: E._World, cut_world: np.ndarray) -> tuple[list[int], int]:
         clipper_start=float(w.data.ctrl[w.clipper_act]),
         config=E.HARVEST_CONFIG,
     )
-    cuts, finished, regrips = E._execute(w, plan, drop, E.HARVEST_CONFIG, 1e9)
+    cuts, finished, regrips = E._execute(w, plan, drop, E.HARVEST_CONFIG, 1e9, probes)
     assert finished
     return cuts + E._hold(w, 0.6), regrips
 
@@ -107,8 +109,29 @@ def test_jaws_shut_on_nothing_reach_deeper_and_cut() -> None:
         w.renderer.close()
 
 
+def test_a_litchi_twig_in_the_throat_is_closed_on_nearer_and_cut() -> None:
+    """Aimed 3 cm past the twig: it ends in the throat behind the pads, the jaws shut on nothing,
+    and the litchi probe closes nearer, on it."""
+    w, truth = _world(crop="litchi")
+    try:
+        i = _nearest(truth)
+        cut = np.array(truth[i].cut_point)
+        away = cut * np.array([1.0, 1.0, 0.0]) / np.hypot(*cut[:2])  # arm base at origin
+        cuts, regrips = _run_plan(w, cut + 0.03 * away, E.PROBE_STEPS_M["litchi"])
+        assert regrips == 1  # the first probe found it (probing deeper pushed it further in)
+        assert cuts == [i]
+        # held between the pads, not in the throat: the cluster reaches the bin
+        assert E._in_bin(w.model, w.data, w.data.body(w.scene.bloom_bodies[i]).xpos.copy())
+    finally:
+        w.renderer.close()
+
+
 def test_regrip_rules_from_the_clipper_encoders() -> None:
     assert E._regrip_for(-0.004, -0.004, -0.004) == {"advance_m": E.PROBE_STEP_M}  # shut
+    # a litchi twig hangs free and mostly slips into the throat: the first probe is nearer
+    litchi = E.PROBE_STEPS_M["litchi"]
+    assert litchi[0] < 0 < litchi[0] + litchi[1]
+    assert E._regrip_for(-0.004, -0.004, -0.004, litchi[0]) == {"advance_m": litchi[0]}
     assert E._regrip_for(0.0015, 0.010, -0.007) is None  # a stem between the pads
     # Shut, but the left jaw was held 30 mm out while the right one swung across to it: the
     # stem stands on the left; come in again centred there, and deeper.

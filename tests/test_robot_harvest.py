@@ -132,6 +132,23 @@ def test_a_regrip_backs_off_narrows_and_closes_deeper(arm: Arm, plan: HarvestPla
         plan_regrip(arm, plan.q_cut, plan.pitch, cfg, opening_m=0.5)
 
 
+def test_a_regrip_closes_nearer_when_asked(arm: Arm, plan: HarvestPlan) -> None:
+    """A negative advance reopens, pulls the open jaws straight back and closes there (a
+    hanging twig that slipped into the throat behind the pads)."""
+    regrip = plan_regrip(arm, plan.q_cut, plan.pitch, HarvestConfig(), advance_m=-0.015)
+    assert tuple(s.label for s in regrip) == ("reopen", "advance", "close")
+    segs = {s.label: s for s in regrip}
+    d = approach_direction(arm, BLOOM, plan.pitch)
+    path = np.array([arm.fk(q)[0] for q in segs["advance"].arm.q])
+    along = (path - BLOOM) @ d
+    assert np.all(np.diff(along) <= 1e-9)  # straight back along the approach, never forward
+    np.testing.assert_allclose(path[-1], BLOOM - 0.015 * d, atol=1e-6)
+    assert np.all(segs["advance"].clipper == pytest.approx(arm.clipper.open))
+    assert segs["close"].clipper[-1] == pytest.approx(arm.clipper.closed)
+    with pytest.raises(RobotError, match="back_m"):
+        plan_regrip(arm, plan.q_cut, plan.pitch, HarvestConfig(), back_m=-0.01)
+
+
 def test_the_jaws_approach_with_the_configured_opening(arm: Arm, q_drop: np.ndarray) -> None:
     cfg = HarvestConfig(approach_opening_m=0.02)
     narrow = plan_harvest(arm, q_drop, BLOOM, DROP, config=cfg)
