@@ -39,8 +39,11 @@ CLUSTER_LINK_M = 0.08
 ROSE_AIM_ABOVE_CUT_M = 0.008
 # Cameras see the near side of a unit: a rose's stem runs down and away from the tilted head,
 # a litchi's twig rises above the cluster's middle, behind the fruit in view. The cut point is
-# sent this much farther from the harvester, horizontally [m].
-DEPTH_BIAS_M = {"rose": 0.01, "litchi": 0.012}
+# sent this much farther from the harvester, horizontally [m]. Litchi: the closes that read a
+# twig held it a median 7 mm nearer than the cut point aimed at 12 mm (litchi_default seeds
+# 0-39, truth read for analysis only); at 5 mm seeds 0-79 harvest 410 -> 416 of 480, the
+# held-out seeds 80-119 207 -> 210 of 240 (docs/harvest.md).
+DEPTH_BIAS_M = {"rose": 0.01, "litchi": 0.005}
 # The highest fruit in view is often not the cluster's top one, so estimated litchi cut points
 # come out 16 mm low on average (12 seeds of litchi_default); aiming 1 cm higher did not help
 # (81 vs 83 of 120 clusters over 20 seeds: more grips near the stub's top end tore out).
