@@ -598,11 +598,10 @@ def plan_regrip(
     """Open the jaws and close them again on the stem, after a close that went wrong.
 
     The clipper's encoder tells two failures apart: jaws shut on nothing (the stem stands
-    deeper than estimated, or nearer, in the throat behind the pads: ``advance_m`` reaches
-    for it) and jaws stopped wide (a neighbouring
-    stem is between them as well: back off ``back_m`` out of the stems, come in again centred
-    ``lateral_m`` to the side with the jaws only ``opening_m`` open, so that they pass outside
-    it).
+    deeper than estimated, or nearer, in the throat behind the pads: ``advance_m`` reaches for
+    it) and jaws stopped wide (a neighbouring stem is between them as well: back off ``back_m``
+    out of the stems, come in again centred ``lateral_m`` to the side with the jaws only
+    ``opening_m`` open, so that they pass outside it).
 
     Args:
         arm: The arm.

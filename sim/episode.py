@@ -97,8 +97,8 @@ WIDE_GAP_M = 0.003
 # litchi_default seeds 0-39 (truth read for analysis only), the twig stood in the throat behind
 # the pads in 34 (median 30 mm nearer than the cut point), beyond the pads' tips in 10 (+45..
 # +50 mm). So the litchi probe first closes 15 mm nearer, then 30 mm deeper than the first
-# close (where the rose probe's two steps end). litchi_default, harvested before -> after:
-# seeds 0-19 104 -> 104, 20-39 98 -> 104, 40-59 94 -> 96 of 120 (docs/harvest.md).
+# close (where the rose probe's two steps end). litchi_default seeds 0-79, harvested before ->
+# after: 396 -> 410 of 480, drops 20 -> 11 (docs/harvest.md).
 PROBE_STEPS_M: Mapping[str, tuple[float, ...]] = {"rose": (0.015,), "litchi": (-0.015, 0.045)}
 PROBE_STEP_M = PROBE_STEPS_M["rose"][0]
 # Shut on nothing with the jaw pair's centre farther than this off the centre line: one jaw was
