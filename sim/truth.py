@@ -16,6 +16,10 @@ from sim.scene import Scene
 # Geoms that make up "the bloom" as a camera should find it (not its green sepals or stem).
 TARGET_ROLES = ("flower", "fruit")
 _ISOLATE_GROUP = 5
+# The wide view that finds the part of a unit beyond the image border: 3x the field of view (in
+# tangent) holds a unit up to one image width outside; its silhouette is 3x smaller, so a bloom
+# of ~60 px still covers ~300 px there.
+_WIDE = 3.0
 
 
 @dataclass(frozen=True)
@@ -102,15 +106,49 @@ def isolated_pixel_counts(
     )  # fmt: skip
 
 
+def in_frame_fractions(
+    renderer: SceneRenderer, data: mujoco.MjData, camera: str, groups: list[np.ndarray]
+) -> np.ndarray:
+    """Fraction of each group's unoccluded silhouette that falls inside `camera`'s image.
+
+    Rendered alone through a camera of the same centre and orientation whose field of view is
+    `_WIDE` times wider (in tangent), where the real image is the central 1 / `_WIDE` of the
+    frame: a bloom cut by the image border is only partly seen even when nothing hides it.
+    """
+    model = renderer.model
+    cid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+    saved = float(model.cam_fovy[cid])
+    h, w = renderer.height, renderer.width
+    # pixel centres of the wide frame that lie inside the real image (u' = c + (u - c) / WIDE)
+    cu, cv = (w - 1) / 2.0, (h - 1) / 2.0
+    us, vs = np.arange(w), np.arange(h)
+    cols = np.abs(us - cu) <= (cu + 0.5) / _WIDE
+    rows = np.abs(vs - cv) <= (cv + 0.5) / _WIDE
+    inner = rows[:, None] & cols[None, :]
+    model.cam_fovy[cid] = np.rad2deg(2.0 * np.arctan(_WIDE * np.tan(np.deg2rad(saved) / 2.0)))
+    try:
+        out = np.zeros(len(groups))
+        for i, ids in enumerate(groups):
+            hit = np.isin(isolated_segmentation(renderer, data, camera, ids), ids)
+            total = int(hit.sum())
+            out[i] = int(hit[inner].sum()) / total if total else 0.0
+        return out
+    finally:
+        model.cam_fovy[cid] = saved
+
+
 def visibility(
     renderer: SceneRenderer, data: mujoco.MjData, cameras: tuple[str, ...], groups: list[np.ndarray]
 ) -> np.ndarray:
-    """Visible fraction (n_blooms, n_cameras): pixels seen / pixels it would cover unoccluded."""
+    """Visible fraction (n_blooms, n_cameras): pixels seen / pixels it would cover unoccluded in
+    the image, times the fraction of its unoccluded silhouette inside the image (a bloom half
+    beyond the border is half seen)."""
     out = np.zeros((len(groups), len(cameras)))
     for c, cam in enumerate(cameras):
         seen = pixel_counts(renderer.segmentation(data, cam), groups, renderer.model.ngeom)
         alone = isolated_pixel_counts(renderer, data, cam, groups)
-        out[:, c] = np.where(alone > 0, seen / np.maximum(alone, 1), 0.0)
+        unoccluded = np.where(alone > 0, seen / np.maximum(alone, 1), 0.0)
+        out[:, c] = np.clip(unoccluded, 0.0, 1.0) * in_frame_fractions(renderer, data, cam, groups)
     return np.clip(out, 0.0, 1.0)
 
 

@@ -9,11 +9,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from sim.render import SceneRenderer
+from sim.render import SceneRenderer, camera_from_model
 from sim.scenario import default_scenario, load_scenario, scenario_from_dict
 from sim.scene import ARM_PREFIX, build_scene
 from sim.snapshot import settle, take_snapshot, write_snapshot
-from sim.truth import isolated_segmentation, target_geoms
+from sim.truth import in_frame_fractions, isolated_segmentation, target_geoms
 from vision.camera import Rig
 
 CROPS = ("rose", "litchi")
@@ -184,3 +184,34 @@ def test_leaves_occlude_blooms() -> None:
     )
     mean_visible = [np.mean([np.mean(t.visible) for t in s.truth]) for s in (dense, bare)]
     assert mean_visible[0] < mean_visible[1] - 0.15
+
+
+def test_a_bloom_the_image_border_cuts_is_only_partly_visible() -> None:
+    """The truth's visible fraction counts the part of a bloom beyond the image as unseen: a
+    bloom centred on the border is about half in the image, one beyond it not at all."""
+    w, h = 320, 240
+    scenario = scenario_from_dict({"cameras": {"width": w, "height": h}, "plant": {"leaves": 0}})
+    scene = build_scene(scenario, 0)
+    model = scene.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    cam = scene.rig_cameras[0]
+    cid = model.camera(cam).id
+    group = target_geoms(model, scene)[:1]
+    c = camera_from_model(model, data, cam, w, h)
+    x_cam = c.R @ data.body(scene.bloom_bodies[0]).xpos + c.t
+    base = model.cam_pos[cid].copy()
+
+    def in_frame_at(u: float, renderer: SceneRenderer) -> float:
+        # slide the camera in its image plane until the bloom centre projects to (u, cy)
+        x_to = (u - c.K[0, 2]) / c.K[0, 0] * x_cam[2]
+        model.cam_pos[cid] = base + c.R[0] * (x_cam[0] - x_to) + c.R[1] * x_cam[1]
+        mujoco.mj_forward(model, data)
+        return float(in_frame_fractions(renderer, data, cam, group)[0])
+
+    with SceneRenderer(model, w, h) as renderer:
+        inside, border, beyond = (in_frame_at(u, renderer) for u in (c.K[0, 2], -0.5, -150.0))
+    assert inside == 1.0
+    assert 0.35 < border < 0.65
+    assert beyond == 0.0
+    assert model.cam_fovy[cid] == pytest.approx(scenario.cameras.fovy_deg)  # restored
