@@ -7,7 +7,7 @@ import numpy as np
 from vision.match import Match
 from vision.pipeline import PipelineParams, centre_cut_bloom
 from vision.segment import Region, Segmentation
-from vision.shape import BloomFitParams, fit_bloom
+from vision.shape import BloomFitParams, _residuals, fit_bloom
 from vision.synthetic import line_rig
 
 W, H, F = 640, 480, 800.0
@@ -25,6 +25,30 @@ def _ellipse_region(
     r = Region(np.array([xs.mean(), ys.mean()]), (x0, y0, x1, y1), int(m.sum()),
                m[y0:y1, x0:x1].copy(), float(np.sqrt(m.sum() / np.pi)))  # fmt: skip
     return r, full
+
+
+def test_ellipse_residuals_and_their_jacobian() -> None:
+    """Points on the ellipse have zero residual, a point 3 px outside along the long axis 3 px,
+    and the analytic Jacobian the fit uses equals central differences."""
+    x = np.array([[320.0, 240.0, 40.0, 0.55, 0.3], [300.0, 250.0, 25.0, 0.9, -1.2]])
+    t = np.linspace(0.0, 2 * np.pi, 17)[:-1]
+    cx, cy, a, k, th = x[0]
+    u, v = a * np.cos(t), k * a * np.sin(t)  # in the ellipse's frame
+    on = np.stack([cx + u * np.cos(th) - v * np.sin(th), cy + u * np.sin(th) + v * np.cos(th)], 1)
+    out = np.array([[cx + (a + 3.0) * np.cos(th), cy + (a + 3.0) * np.sin(th)]])
+    pts = np.vstack([on, out, [[310.0, 262.0], [355.0, 231.0]]])
+    r, J = _residuals(x, pts)
+    assert np.allclose(r[0, :16], 0.0, atol=1e-9)
+    assert abs(r[0, 16] - 3.0) < 1e-9
+    h = 1e-6
+    num = np.stack(
+        [
+            (_residuals(x + h * e, pts)[0] - _residuals(x - h * e, pts)[0]) / (2 * h)
+            for e in np.eye(5)
+        ],
+        axis=-1,
+    )
+    assert np.allclose(J, num, atol=1e-6)
 
 
 def test_border_cut_bloom_centre_recovered() -> None:

@@ -142,17 +142,28 @@ def _inverse(A: FloatArray) -> FloatArray:
     return np.asarray(inv, dtype=np.float64)
 
 
-def _residuals(x: FloatArray, pts: FloatArray) -> FloatArray:
-    """Ray distances (..., N) of points to ellipses x (..., 5) = (cx, cy, a, b / a, angle)."""
-    cx, cy, a, k, th = x[..., 0:1], x[..., 1:2], x[..., 2:3], x[..., 3:4], x[..., 4:5]
-    b = k * a
+def _residuals(x: FloatArray, pts: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Ray distances (..., N) of points to ellipses x (..., 5) = (cx, cy, a, b / a, angle), and
+    their Jacobians (..., N, 5).
+
+    Along the ray from the centre at angle phi in the ellipse's frame the ellipse lies at
+    R(phi) = a k / sqrt(k^2 cos^2 phi + sin^2 phi) (k = b / a); the residual is |p - c| - R.
+    """
+    cx, cy, a, k, th = (x[..., i : i + 1] for i in range(5))
     dx, dy = pts[:, 0] - cx, pts[:, 1] - cy
+    s = np.maximum(np.hypot(dx, dy), 1e-9)
     ct, st = np.cos(th), np.sin(th)
-    qx = ct * dx + st * dy
-    qy = ct * dy - st * dx
-    rho = np.sqrt((qx / a) ** 2 + (qy / b) ** 2)
-    # distance along the ray from the centre to the ellipse: |q| (1 - 1/rho)
-    return np.asarray(np.hypot(qx, qy) * (1.0 - 1.0 / np.maximum(rho, 1e-9)))
+    cos, sin = (ct * dx + st * dy) / s, (ct * dy - st * dx) / s
+    ig = 1.0 / np.sqrt(k * k * cos * cos + sin * sin)
+    ig3 = ig * ig * ig
+    dR = -a * k * (1.0 - k * k) * sin * cos * ig3  # dR / dphi (= d residual / d angle)
+    ss = s * s
+    J = np.stack(
+        (-dx / s - dR * dy / ss, -dy / s + dR * dx / ss, np.broadcast_to(-k * ig, dx.shape),
+         -a * sin * sin * ig3, dR),
+        axis=-1,
+    )  # fmt: skip
+    return np.asarray(s - a * k * ig), J
 
 
 def _lm(
@@ -164,25 +175,21 @@ def _lm(
     p_tol: float = 0.05,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Bounded Levenberg-Marquardt with a soft-L1 loss (scale 1 px) by reweighting, run on
-    several starts x (S, 5) at once (one numpy pass per iteration for all of them).
+    several starts x (S, 5) at once (one numpy pass per iteration for all of them), with the
+    residuals' analytic Jacobian.
 
     Returns the parameters (S, 5), residuals (S, N), Jacobians (S, N, 5) and robust costs (S,).
     """
     S = x.shape[0]
-    h = np.array([1e-4, 1e-4, 1e-4, 1e-6, 1e-6])
-    eye_h = np.diag(h)
 
     def cost(r: FloatArray) -> FloatArray:
         return np.asarray(np.sum(2.0 * (np.sqrt(1.0 + r * r) - 1.0), axis=-1))
 
     lam = np.full(S, 1e-2)
-    r = _residuals(x, pts)
+    r, J = _residuals(x, pts)
     c = cost(r)
-    J = np.zeros((S, len(pts), 5))
     active = np.ones(S, bool)
     for it in range(iterations):
-        xs = x[:, None, :] + eye_h[None]  # (S, 5, 5)
-        J = np.swapaxes((_residuals(xs, pts) - r[:, None]) / h[None, :, None], 1, 2)
         w = 1.0 / np.sqrt(1.0 + r * r)
         A = np.einsum("sni,sn,snj->sij", J, w, J)
         g = np.einsum("sni,sn->si", J, w * r)
@@ -190,11 +197,12 @@ def _lm(
         A = A + lam[:, None, None] * (d[:, :, None] * np.eye(5)[None])
         step = np.stack([_solve(A[i], -g[i]) for i in range(S)])
         xn = np.clip(x + step, lo, hi)
-        rn = _residuals(xn, pts)
+        rn, Jn = _residuals(xn, pts)
         cn = cost(rn)
         better = (cn < c) & active
         x = np.where(better[:, None], xn, x)
         r = np.where(better[:, None], rn, r)
+        J = np.where(better[:, None, None], Jn, J)
         small = (np.max(np.abs(step[:, :3]), axis=1) < p_tol) | (c - cn < 1e-3 * c)
         c = np.where(better, cn, c)
         lam = np.where(better, np.maximum(lam * 0.2, 1e-7), lam * 10.0)
