@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -329,6 +330,48 @@ def test_two_blooms_merged_in_both_views_give_two_targets() -> None:
     assert found(False) == []  # the merged target is rejected by its size
     err = found(True)
     assert len(err) == 2 and max(err) < 0.012  # measured 7.8 and 6.5 mm
+
+
+def _stacked_blooms(rig: Rig, leaf_in_view: int | None) -> list[np.ndarray]:
+    """Two discs merged one above the other (the lower one 4 cm behind), optionally a leaf in
+    front of the lower one's lower left in one view only."""
+    images = []
+    for k, cam in enumerate(rig.cameras):
+        im = np.full((cam.height, cam.width, 3), (60, 110, 70), np.uint8)
+        for c, colour in ((STACKED[1], (150, 120, 235)), (STACKED[0], (120, 60, 220))):
+            uv = cam.project(c[None])[0] * 16
+            r = cam.K[0, 0] * 0.025 / cam.depth(c[None])[0] * 16
+            cv2.circle(im, (round(uv[0]), round(uv[1])), round(r), colour, -1, cv2.LINE_AA, 4)
+        if k == leaf_in_view:
+            u, v = cam.project(STACKED[1][None])[0]
+            cv2.rectangle(
+                im, (int(u - 30), int(v + 2)), (int(u - 2), int(v + 30)), (40, 120, 40), -1
+            )
+        images.append(im)
+    return images
+
+
+STACKED = np.array([[0.0, 0.95, 0.015], [0.004, 0.99, -0.015]])
+
+
+def test_halves_of_stacked_merged_blooms_take_the_disparity_of_their_outline() -> None:
+    """Blooms merged one above the other are split in each view; the halves' disparity comes
+    from their outlines' ends on the epipolar lines, not from where the split cut them, so a
+    leaf that moves the cut in one view neither shifts the upper bloom nor makes a false one.
+    (With the halves' centroids: 5.4 / 4.9 mm without the leaf; with it 12.8 mm and a false
+    target 52 mm off.)"""
+    rig = line_rig(2, 0.1)
+
+    def errors(leaf_in_view: int | None) -> np.ndarray:
+        loc = run_pipeline(_stacked_blooms(rig, leaf_in_view), rig, "rose")
+        pos = np.array([t.position for t in loc.targets]).reshape(-1, 3)
+        return np.linalg.norm(pos[:, None] - STACKED[None], axis=2)  # (targets, blooms)
+
+    clear = errors(None)
+    assert clear.shape == (2, 2) and np.all(clear.min(axis=0) < 0.005)
+    leaf = errors(1)
+    assert np.all(leaf.min(axis=1) < 0.025)  # no false target
+    assert leaf[:, 0].min() < 0.006  # the upper bloom, whole in both views
 
 
 def test_litchi_takes_its_own_silhouette_agreement() -> None:

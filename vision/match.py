@@ -650,7 +650,7 @@ def _soft_mask(r: Region, pad: int, sigma: float) -> npt.NDArray[np.float32]:
     return np.asarray(cv2.GaussianBlur(m, (0, 0), sigma) if sigma > 0 else m, dtype=np.float32)
 
 
-def _epipolar_direction(
+def epipolar_direction(
     cam_a: Camera, cam_b: Camera, uv_a: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
     """The epipolar line in b's measured pixels of a's measured pixel uv_a: the point p0 of a's
@@ -701,7 +701,7 @@ def align_pixel(
     ta = _soft_mask(ra, pad_a, p.blur_px)
     # a's centroid relative to the top-left of its (padded) soft mask
     ca_local = ra.centroid - np.array(ra.bbox[:2], float) + pad_a
-    p0, e = _epipolar_direction(cam_a, cam_b, ra.centroid)
+    p0, e = epipolar_direction(cam_a, cam_b, ra.centroid)
     # the point of the line nearest b's centroid is the search centre
     q0 = p0 + e * float((rb.centroid - p0) @ e)
     s = np.arange(-search, search + 1e-9, p.step_px)
@@ -910,7 +910,7 @@ def edge_pixel(
     both images (cameras of a rig are near-parallel). Returns None when too few usable ends.
     """
     p = p or EdgeParams()
-    p0, e = _epipolar_direction(cam_a, cam_b, ra.centroid)  # e: towards larger depth
+    p0, e = epipolar_direction(cam_a, cam_b, ra.centroid)  # e: towards larger depth
     n = np.array([-e[1], e[0]])
     q0 = p0 + e * float((rb.centroid - p0) @ e)
     # the lines and their sampling cover both regions' boxes (in line coordinates)

@@ -16,7 +16,14 @@ import numpy as np
 
 from vision.camera import Camera, FloatArray, Rig
 from vision.errors import VisionError
-from vision.match import AlignParams, Match, get_matcher, refine_match
+from vision.match import (
+    AlignParams,
+    Match,
+    edge_pixel,
+    epipolar_direction,
+    get_matcher,
+    refine_match,
+)
 from vision.segment import (
     SEGMENTERS,
     Region,
@@ -448,16 +455,28 @@ def _split_merged(
     tris = triangulate_many(cams, np.array([[a[i].centroid, b[j].centroid] for i, j in ij]))
     pairs = [(a[i], b[j], t) for (i, j), t in zip(ij, tris, strict=True)]
     best = min(pairs[:2], pairs[2:], key=lambda two: max(t.rms_px for *_, t in two))
+    # Halves stacked across the epipolar lines (one above the other in a side-by-side rig) have
+    # their own outline at both ends of each line, so their disparity comes from the ends, as a
+    # whole bloom's does (`edge_pixel`; centroids of halves cut at different places in the two
+    # views were 30-40 mm off in depth). Halves side by side end at the split's cut, which is no
+    # outline: their centroids stay.
+    d = best[1][0].centroid - best[0][0].centroid
+    _, e = epipolar_direction(cams[0], cams[1], best[0][0].centroid)
+    stacked = abs(float(e[0] * d[1] - e[1] * d[0])) > abs(float(e @ d))
     out = []
     for ra, rb, half in best:
         if not np.all(np.isfinite(half.position)) or half.rms_px > SPLIT_MAX_RMS_PX:
             continue
+        pix = np.array([ra.centroid, rb.centroid])
+        ep = edge_pixel(cams[0], cams[1], ra, rb) if p.edges and stacked else None
+        if ep is not None:
+            pix[1] = ep
+            half = triangulate_many(cams, pix[None])[0]
         z = np.array([c.depth(half.position[None])[0] for c in cams])
         if not _in_range(z, p) or any(
             _oversize(r, c, float(zi), p) for r, c, zi in zip((ra, rb), cams, z, strict=True)
         ):
             continue
-        pix = np.array([ra.centroid, rb.centroid])
         out.append((Target(half.position, mt.cameras, pix, half.rms_px), z))
     if len(out) == 2 and np.linalg.norm(out[0][0].position - out[1][0].position) < SPLIT_MIN_SEP_M:
         return [(Target(tri.position, mt.cameras, mt.pixels, tri.rms_px), depths)]

@@ -297,11 +297,13 @@ def _finish(
     sectors = np.unique(np.floor((ang + np.pi) / (2 * np.pi) * 12).astype(int) % 12)
     coverage = len(sectors) / 12.0
     Ji = J[inl] if inl.sum() > 5 else J
+    std = np.inf  # no inliers (rms inf) or a singular normal matrix: the centre is not determined
     try:
-        cov = _inverse(Ji.T @ Ji + 1e-9 * np.eye(5)) * max(rms, 0.5) ** 2
-        std = float(np.sqrt(max(0.0, cov[0, 0]) + max(0.0, cov[1, 1])))
+        if np.isfinite(rms):
+            cov = _inverse(Ji.T @ Ji + 1e-9 * np.eye(5)) * max(rms, 0.5) ** 2
+            std = float(np.sqrt(max(0.0, cov[0, 0]) + max(0.0, cov[1, 1])))
     except ValueError:
-        std = np.inf
+        pass
     a = float(x[2])
     ok = rms <= p.max_rms_px and coverage >= p.min_coverage and std <= p.max_centre_std_px * a
     return BloomFit(
