@@ -164,7 +164,9 @@ class PipelineParams:
         split_merged: A stereo match rejected because its regions are too large for one
             bloom in both views is split: each region in two (`vision.segment.split_in_two`),
             the halves paired across the views by the lower reprojection error, and each half
-            pair kept when it passes the checks. None: the crop's default (`SPLIT_MERGED`).
+            pair kept when it passes the checks; halves stacked across the epipolar lines take
+            the disparity of their outline's ends (`edge_pixel`, with `edges`). None: the
+            crop's default (`SPLIT_MERGED`).
     """
 
     max_reprojection_px: float = 4.0
