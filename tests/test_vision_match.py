@@ -311,9 +311,10 @@ def test_a_region_splits_in_two_at_its_waist() -> None:
     assert sum(p.area for p in parts) == merged.area
 
 
-def test_two_blooms_merged_in_both_views_give_two_targets() -> None:
-    # one bloom half behind the other and 12 mm higher: one region in each view, too large for
-    # a bloom at its depth, and no neck for the erosion split
+def _side_by_side_merged(edges: bool) -> tuple[list[float], list[float]]:
+    """Errors of the targets [m] without and with the merged-bloom split: one bloom half behind
+    the other and 12 mm higher, one region in each view, too large for a bloom at its depth,
+    and no neck for the erosion split."""
     a = Sphere(np.array([-0.02, 0.95, 0.0]), 0.025, hsv_to_bgr(340, 0.7, 0.9), 0.0)
     b = Sphere(np.array([0.02, 0.99, 0.012]), 0.025, hsv_to_bgr(355, 0.5, 0.9), 1.0)
     light = np.array([0.0, -1.0, 0.5]) / np.sqrt(1.25)
@@ -323,13 +324,23 @@ def test_two_blooms_merged_in_both_views_give_two_targets() -> None:
     centres = np.array([a.centre, b.centre])
 
     def found(split: bool) -> list[float]:
-        params = PipelineParams(split_merged=split)
+        params = PipelineParams(split_merged=split, edges=edges)
         targets = run_pipeline(images, rig, "rose", params=params).targets
         return [float(np.linalg.norm(centres - t.position, axis=1).min()) for t in targets]
 
-    assert found(False) == []  # the merged target is rejected by its size
-    err = found(True)
-    assert len(err) == 2 and max(err) < 0.012  # measured 7.8 and 6.5 mm
+    return found(False), found(True)
+
+
+def test_two_blooms_merged_in_both_views_give_two_targets() -> None:
+    whole, split = _side_by_side_merged(edges=False)  # the halves' centroids
+    assert whole == []  # the merged target is rejected by its size
+    assert len(split) == 2 and max(split) < 0.012  # measured 7.8 and 6.5 mm
+
+
+def test_halves_side_by_side_take_the_disparity_of_their_outer_ends() -> None:
+    whole, split = _side_by_side_merged(edges=True)  # the rose default
+    assert whole == []
+    assert len(split) == 2 and max(split) < 0.004  # measured 2.4 and 1.6 mm (centroids: 7.8, 6.5)
 
 
 def _stacked_blooms(rig: Rig, leaf_in_view: int | None) -> list[np.ndarray]:

@@ -902,12 +902,19 @@ def _median(x: FloatArray) -> float:
 
 
 def edge_pixel(
-    cam_a: Camera, cam_b: Camera, ra: Region, rb: Region, p: EdgeParams | None = None
+    cam_a: Camera,
+    cam_b: Camera,
+    ra: Region,
+    rb: Region,
+    p: EdgeParams | None = None,
+    side: int | None = None,
 ) -> FloatArray | None:
     """The pixel of b that corresponds to a's centroid, from the silhouette ends line by line.
 
     Lines run along b's epipolar direction through a's centroid; the same direction is used in
-    both images (cameras of a rig are near-parallel). Returns None when too few usable ends.
+    both images (cameras of a rig are near-parallel). `side` 0 / 1 uses only the ends nearer /
+    farther along that direction (the other side is not the bloom's outline, e.g. where a
+    merged region was split). Returns None when too few usable ends.
     """
     p = p or EdgeParams()
     p0, e = epipolar_direction(cam_a, cam_b, ra.centroid)  # e: towards larger depth
@@ -959,6 +966,10 @@ def edge_pixel(
     shifts = x[1] - x[0]
     out = [shifts[0][ok[0]], shifts[1][ok[1]]]
     near_side, far_side = out
+    if side is not None:  # one end only (the other is not the bloom's outline)
+        if len(out[side]) < p.min_samples:
+            return None
+        return np.asarray(q0 + _median(out[side]) * e, dtype=np.float64)
     if len(near_side) + len(far_side) < 2 * p.min_samples:
         return None
     shift = _median(np.concatenate(out))

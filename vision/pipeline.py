@@ -164,9 +164,10 @@ class PipelineParams:
         split_merged: A stereo match rejected because its regions are too large for one
             bloom in both views is split: each region in two (`vision.segment.split_in_two`),
             the halves paired across the views by the lower reprojection error, and each half
-            pair kept when it passes the checks; halves stacked across the epipolar lines take
-            the disparity of their outline's ends (`edge_pixel`, with `edges`). None: the
-            crop's default (`SPLIT_MERGED`).
+            pair kept when it passes the checks; with `edges` the halves take the disparity of
+            their outline's ends (`edge_pixel`: both ends for halves stacked across the
+            epipolar lines, the outer end for halves side by side). None: the crop's default
+            (`SPLIT_MERGED`).
     """
 
     max_reprojection_px: float = 4.0
@@ -457,20 +458,23 @@ def _split_merged(
     tris = triangulate_many(cams, np.array([[a[i].centroid, b[j].centroid] for i, j in ij]))
     pairs = [(a[i], b[j], t) for (i, j), t in zip(ij, tris, strict=True)]
     best = min(pairs[:2], pairs[2:], key=lambda two: max(t.rms_px for *_, t in two))
-    # Halves stacked across the epipolar lines (one above the other in a side-by-side rig) have
-    # their own outline at both ends of each line, so their disparity comes from the ends, as a
-    # whole bloom's does (`edge_pixel`; centroids of halves cut at different places in the two
-    # views were 30-40 mm off in depth). Halves side by side end at the split's cut, which is no
-    # outline: their centroids stay.
+    # The halves' disparity comes from the ends of their outline on the epipolar lines, as a
+    # whole bloom's does (`edge_pixel`), not from their centroids: the split cuts the two views
+    # at different places when a leaf or the other bloom hides a different part in each (such
+    # centroids were 30-40 mm off in depth). Halves stacked across the lines (one above the
+    # other in a side-by-side rig) have their own outline at both ends of each line; halves side
+    # by side only at their outer end, the inner one being the split's cut.
     d = best[1][0].centroid - best[0][0].centroid
     _, e = epipolar_direction(cams[0], cams[1], best[0][0].centroid)
-    stacked = abs(float(e[0] * d[1] - e[1] * d[0])) > abs(float(e @ d))
+    sides: tuple[int | None, int | None] = (None, None)  # both ends
+    if abs(float(e[0] * d[1] - e[1] * d[0])) <= abs(float(e @ d)):  # side by side along e
+        sides = (0, 1) if float(e @ d) > 0 else (1, 0)
     out = []
-    for ra, rb, half in best:
+    for (ra, rb, half), side in zip(best, sides, strict=True):
         if not np.all(np.isfinite(half.position)) or half.rms_px > SPLIT_MAX_RMS_PX:
             continue
         pix = np.array([ra.centroid, rb.centroid])
-        ep = edge_pixel(cams[0], cams[1], ra, rb) if p.edges and stacked else None
+        ep = edge_pixel(cams[0], cams[1], ra, rb, side=side) if p.edges else None
         if ep is not None:
             pix[1] = ep
             half = triangulate_many(cams, pix[None])[0]
