@@ -9,7 +9,7 @@ false targets, and the median localize time.
 Usage:
     python scripts/bench_vision.py scenes DIR [DIR ...] [--methods epipolar,ncc,multi]
     python scripts/bench_vision.py realdata [--root tests/fixtures/tomato_plant_factory]
-    python scripts/bench_vision.py timing DIR [--repeat 30]
+    python scripts/bench_vision.py timing DIR [DIR ...] [--repeat 30] [--methods epipolar]
     python scripts/bench_vision.py fruit2d DIR [DIR ...]
     python scripts/bench_vision.py stems DIR [DIR ...]
 """
@@ -328,25 +328,37 @@ def one_thread_blas(argv: list[str] | None) -> None:
         os.execv(sys.executable, [sys.executable, *sys.argv])
 
 
-def bench_timing(d: Path, repeat: int) -> None:
-    """Median localize time per method on one scene, one thread (OpenCV; numpy's BLAS through
-    `one_thread_blas` when run as a script)."""
+def bench_timing(
+    dirs: list[Path], repeat: int, methods: tuple[str, ...] = ("epipolar", "ncc", "multi")
+) -> None:
+    """Median localize time per method on each scene, one thread (OpenCV; numpy's BLAS through
+    `one_thread_blas` when run as a script); with several scenes, also the median over them of
+    each scene's median total."""
     cv2.setNumThreads(1)
-    rig, images, _, crop = load_scene(d)
-    for m in ("epipolar", "ncc", "multi"):
-        ts: dict[str, list[float]] = {}
-        for _ in range(repeat):
-            loc = run_pipeline(images, rig, crop, m)
-            for k, v in loc.timing_ms.items():
-                ts.setdefault(k, []).append(v)
-        med = {k: statistics.median(v) for k, v in ts.items()}
-        best = {k: min(v) for k, v in ts.items()}  # less sensitive to the machine's load
-        print(
-            f"{crop} {m:9s} "
-            + "  ".join(f"{k} {v:.2f} ms" for k, v in med.items())
-            + "  | best: "
-            + "  ".join(f"{k} {v:.2f}" for k, v in best.items())
-        )
+    totals: dict[tuple[str, str], list[float]] = {}
+    for d in dirs:
+        rig, images, _, crop = load_scene(d)
+        for m in methods:
+            ts: dict[str, list[float]] = {}
+            for _ in range(repeat):
+                loc = run_pipeline(images, rig, crop, m)
+                for k, v in loc.timing_ms.items():
+                    ts.setdefault(k, []).append(v)
+            med = {k: statistics.median(v) for k, v in ts.items()}
+            best = {k: min(v) for k, v in ts.items()}  # less sensitive to the machine's load
+            totals.setdefault((crop, m), []).append(med["total"])
+            print(
+                f"{d} {crop} {m:9s} "
+                + "  ".join(f"{k} {v:.2f} ms" for k, v in med.items())
+                + "  | best: "
+                + "  ".join(f"{k} {v:.2f}" for k, v in best.items())
+            )
+    if len(dirs) > 1:
+        for (crop, m), v in totals.items():
+            print(
+                f"{crop} {m}: median {statistics.median(v):.1f} ms over {len(v)} scenes"
+                f" (scene medians {min(v):.1f}-{max(v):.1f})"
+            )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -375,8 +387,9 @@ def main(argv: list[str] | None = None) -> int:
     st = sub.add_parser("stems")
     st.add_argument("dirs", nargs="+", type=Path)
     t = sub.add_parser("timing")
-    t.add_argument("dir", type=Path)
+    t.add_argument("dirs", nargs="+", type=Path)
     t.add_argument("--repeat", type=int, default=30)
+    t.add_argument("--methods", default="epipolar,ncc,multi")
     a = ap.parse_args(argv)
     if a.what == "scenes":
         cams = [int(c) for c in a.cameras.split(",")] if a.cameras else None
@@ -390,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
         bench_stems(a.dirs)
     else:
         one_thread_blas(argv)
-        bench_timing(a.dir, a.repeat)
+        bench_timing(a.dirs, a.repeat, tuple(a.methods.split(",")))
     return 0
 
 
