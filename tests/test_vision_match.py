@@ -385,6 +385,31 @@ def test_halves_of_stacked_merged_blooms_take_the_disparity_of_their_outline() -
     assert leaf[:, 0].min() < 0.006  # the upper bloom, whole in both views
 
 
+def test_a_litchi_fragment_too_small_for_a_fruit_gives_no_target() -> None:
+    """A red crumb 8 mm across (a fruit's sliver between leaves) matched in both views is no
+    fruit target by default (`MIN_SIZE_M`), while the 32 mm fruit beside it is."""
+    rig = line_rig(2, 0.1)
+    fruit, crumb = np.array([-0.05, 0.8, 0.0]), np.array([0.06, 0.8, 0.03])
+    images = []
+    for cam in rig.cameras:
+        im = np.full((cam.height, cam.width, 3), (50, 120, 60), np.uint8)
+        for c, r_m in ((fruit, 0.016), (crumb, 0.004)):
+            uv = cam.project(c[None])[0] * 16
+            r = cam.K[0, 0] * r_m / cam.depth(c[None])[0] * 16
+            cv2.circle(
+                im, (round(uv[0]), round(uv[1])), round(r), (40, 40, 200), -1, cv2.LINE_AA, 4
+            )
+        images.append(im)
+
+    def targets(min_size_m: float | None) -> list[np.ndarray]:
+        params = PipelineParams(min_size_m=min_size_m)
+        return [t.position for t in run_pipeline(images, rig, "litchi", params=params).targets]
+
+    kept = targets(None)
+    assert len(kept) == 1 and np.linalg.norm(kept[0] - fruit) < 0.005
+    assert any(np.linalg.norm(t - crumb) < 0.005 for t in targets(0.0))  # matched, when allowed
+
+
 def test_litchi_takes_its_own_silhouette_agreement() -> None:
     from vision.pipeline import MIN_AGREEMENT, PipelineParams, run_pipeline
 

@@ -141,6 +141,10 @@ class PipelineParams:
             from the side covers about 2r x 1.1r, i.e. sqrt(area) ~ 1.3 r (<= 47 mm for the
             largest default bloom, r = 36 mm); a larger region is several blooms merged, and
             its centre lies on none of them. None: the crop's default (`CROP_CHECKS`).
+        min_size_m: Reject targets whose region, in some matched camera, is smaller than this at
+            the target's depth (square root of its area, back-projected) [m]: a fragment of a
+            fruit cut off by a leaf or a twig matches other fragments along its epipolar line.
+            None: the crop's default (`MIN_SIZE_M`).
         max_border_frac: Reject targets whose region, in some matched camera, runs along the
             image border for more than this fraction of its diameter (2 sqrt(area / pi)): the
             bloom's centre lies beyond the visible part, and no camera sees its outline there.
@@ -179,6 +183,7 @@ class PipelineParams:
     lone_min_m: float | None = None
     edges: bool | None = None
     max_size_m: float | None = None
+    min_size_m: float | None = None
     max_border_frac: float | None = None
     fit_cut: bool | None = None
     bloom_fit: BloomFitParams = field(default_factory=BloomFitParams)
@@ -195,6 +200,12 @@ CROP_CHECKS: Mapping[str, tuple[bool, float, float, bool]] = {
     "litchi": (False, np.inf, np.inf, False),
 }
 
+
+# Per crop, the default of PipelineParams.min_size_m. Litchi: 9 mm, a tenth of a 16 mm fruit's
+# disc (sqrt(0.1 pi) r). On litchi_default seeds 0-23, 7 of the 14 false targets had a region
+# under a fifth of that disc, as had 15 of the 374 true ones; at a tenth 5 false and 7 true
+# targets go, and every cluster keeps a target (docs/vision.md).
+MIN_SIZE_M: Mapping[str, float] = {"rose": 0.0, "litchi": 0.009}
 
 # Per crop, the default of PipelineParams.split_merged (docs/vision.md).
 SPLIT_MERGED: Mapping[str, bool] = {"rose": True, "litchi": False}
@@ -262,6 +273,7 @@ def run_pipeline(
         fit_cut=fit_cut if p.fit_cut is None else p.fit_cut,
     )
     split_merged = SPLIT_MERGED[crop] if p.split_merged is None else p.split_merged
+    min_size = MIN_SIZE_M[crop] if p.min_size_m is None else p.min_size_m
     # with the cut-bloom fit, the border check applies only to targets the fit cannot centre
     p_check = replace(p, max_border_frac=np.inf) if p.fit_cut else p
     # with the ends giving the disparity, the alignment only measures the agreement: coarser
@@ -302,7 +314,7 @@ def run_pipeline(
         if not np.all(np.isfinite(tri.position)) or tri.rms_px > p.max_reprojection_px:
             continue
         depths = np.array([c.depth(tri.position[None])[0] for c in cams])
-        if not _in_range(depths, p):
+        if not _in_range(depths, p) or _undersize(segs, mt, cams, depths, min_size):
             continue
         if not plausible_match(segs, rig, mt, depths, p_check):
             if split_merged:
@@ -425,6 +437,20 @@ def plausible_match(
 def _oversize(r: Region, cam: Camera, z: float, p: PipelineParams) -> bool:
     """Whether a region is larger than `max_size_m` at depth z (sqrt(area), back-projected)."""
     return p.max_size_m is not None and np.sqrt(r.area) * z / cam.K[0, 0] > p.max_size_m
+
+
+def _undersize(
+    segs: Sequence[Segmentation],
+    mt: Match,
+    cams: Sequence[Camera],
+    depths: FloatArray,
+    min_m: float,
+) -> bool:
+    """Whether a matched region is smaller than `min_m` at its depth (sqrt(area) back-projected)."""
+    return min_m > 0 and any(
+        k >= 0 and np.sqrt(segs[c].regions[k].area) * float(z) / cam.K[0, 0] < min_m
+        for c, k, cam, z in zip(mt.cameras, mt.regions, cams, depths, strict=True)
+    )
 
 
 def _in_range(depths: FloatArray, p: PipelineParams) -> bool:
