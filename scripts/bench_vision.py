@@ -289,7 +289,7 @@ def bench_stems(dirs: list[Path]) -> None:
         rig, images, truth, crop = load_scene(d)
         if crop != "rose":
             raise SystemExit(f"{d}: stems needs a rose scene")
-        loc = run_pipeline(images, rig, crop, params=HARVEST_VISION)
+        loc = run_pipeline(images, rig, crop, params=HARVEST_VISION[crop])
         views = (loc.segmentations, rig)
         origin = (0.0, 0.0, 0.0)  # the arm stands at the world origin (sim.scene)
         prior = harvest_targets(loc.targets, crop, plant, origin)

@@ -112,14 +112,19 @@ MAX_OPENING_M = 0.015
 # crop's nominal stem radius, the controller's prior knowledge [m].
 PAD_FACE_M = 0.001
 STEM_RADIUS_M = 0.0025
-# The harvester's vision settings: the localisation pipeline's rose defaults drop blooms whose
-# silhouette the image border or a merge cuts and take depth from the silhouette ends (the
-# best localisation answer: fewer false targets, docs/vision.md), but the clipper tolerates
-# 10-20 mm and a wasted attempt costs only time, so the harvest keeps every match. Measured,
-# rose_default seeds 0-19 with the target memory: these settings 146/200, the defaults 133.
-HARVEST_VISION = PipelineParams(
-    edges=False, max_size_m=float("inf"), max_border_frac=float("inf"), fit_cut=False
-)
+# The harvester's vision settings, per crop: the localisation pipeline's rose defaults drop
+# blooms whose silhouette the image border or a merge cuts and take depth from the silhouette
+# ends, its litchi defaults drop fruit fragments too small for a fruit (the best localisation
+# answer: fewer false targets, docs/vision.md), but the clipper tolerates 10-20 mm and a wasted
+# attempt costs only time, so the harvest keeps every match. Measured: rose_default seeds 0-19
+# with the target memory, these settings 146/200, the defaults 133 (135/200 with session 8's
+# code); litchi_default seeds 0-119 with the fragments 626/720, without them 623/720.
+HARVEST_VISION: Mapping[str, PipelineParams] = {
+    "rose": PipelineParams(
+        edges=False, max_size_m=float("inf"), max_border_frac=float("inf"), fit_cut=False
+    ),
+    "litchi": PipelineParams(min_size_m=0.0),
+}
 VIDEO_FPS = 20
 VIDEO_SIZE = (480, 360)
 
@@ -235,8 +240,7 @@ def _perceive(w: _World, crop: str, scenario: Scenario) -> tuple[Localization, l
         for cam in w.scene.rig_cameras
     ]
     t1 = time.perf_counter()
-    params = HARVEST_VISION if crop == "rose" else None
-    loc = run_pipeline(images, w.rig, crop, params=params)  # type: ignore[arg-type]
+    loc = run_pipeline(images, w.rig, crop, params=HARVEST_VISION[crop])
     w.wall["rendering"] += t1 - t0
     w.wall["vision"] += time.perf_counter() - t1
     return loc, images
