@@ -4,10 +4,10 @@
         [--out docs/img/vision_merged_split.png]
 
 DIR is a scene written by `harvest scene` (rig.json, one PNG per camera, truth.json). Cyan:
-the segmented regions' outlines; green circles: the true bloom centres (truth.json, for the
-reader only); white crosses: the targets of `run_pipeline` with the crop's default method and
-parameters, projected into each view. The 3D distance of each bloom near the crop to its
-nearest target is printed.
+the segmented regions' outlines (yellow: their centroids); green circles: the true bloom
+centres (truth.json, for the reader only); white crosses: the targets of `run_pipeline` with
+the crop's default method and parameters, projected into each view. The 3D distance of each
+bloom near the crop to its nearest target is printed.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_vision import load_scene
 
 from vision.camera import Camera
+from vision.overlay import draw_segmentation
 from vision.pipeline import run_pipeline
 
 
@@ -48,13 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     c, z = a.half, a.zoom
     tiles = []
     for cam, img, seg in zip(rig.cameras, images, loc.segmentations, strict=True):
-        vis = img.copy()
-        for r in seg.regions:
-            m = np.zeros(img.shape[:2], np.uint8)
-            x0, y0, x1, y1 = r.bbox
-            m[y0:y1, x0:x1][r.mask] = 255
-            outline, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-            cv2.drawContours(vis, outline, -1, (255, 255, 0), 1)
+        vis = draw_segmentation(img, seg)  # outlines and centroids, as `--overlay` draws them
         u, v = cam.project(centre[None])[0]
         x, y = int(u), int(v) + a.down
         vis = cv2.copyMakeBorder(vis, c, c, c, c, cv2.BORDER_CONSTANT)  # crops near the border
