@@ -149,7 +149,7 @@ def visibility(
         alone = isolated_pixel_counts(renderer, data, cam, groups)
         unoccluded = np.where(alone > 0, seen / np.maximum(alone, 1), 0.0)
         out[:, c] = np.clip(unoccluded, 0.0, 1.0) * in_frame_fractions(renderer, data, cam, groups)
-    return np.clip(out, 0.0, 1.0)
+    return out  # both factors lie in [0, 1]
 
 
 def scene_truth(

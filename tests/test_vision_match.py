@@ -343,6 +343,9 @@ def test_halves_side_by_side_take_the_disparity_of_their_outer_ends() -> None:
     assert len(split) == 2 and max(split) < 0.004  # measured 2.4 and 1.6 mm (centroids: 7.8, 6.5)
 
 
+STACKED = np.array([[0.0, 0.95, 0.015], [0.004, 0.99, -0.015]])  # upper, lower bloom
+
+
 def _stacked_blooms(rig: Rig, leaf_in_view: int | None) -> list[np.ndarray]:
     """Two discs merged one above the other (the lower one 4 cm behind), optionally a leaf in
     front of the lower one's lower left in one view only."""
@@ -360,9 +363,6 @@ def _stacked_blooms(rig: Rig, leaf_in_view: int | None) -> list[np.ndarray]:
             )
         images.append(im)
     return images
-
-
-STACKED = np.array([[0.0, 0.95, 0.015], [0.004, 0.99, -0.015]])
 
 
 def test_halves_of_stacked_merged_blooms_take_the_disparity_of_their_outline() -> None:

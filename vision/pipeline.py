@@ -434,9 +434,14 @@ def plausible_match(
     return True
 
 
+def _size_m(r: Region, cam: Camera, z: float) -> float:
+    """A region's size at depth z: the square root of its area, back-projected [m]."""
+    return float(np.sqrt(r.area) * z / cam.K[0, 0])
+
+
 def _oversize(r: Region, cam: Camera, z: float, p: PipelineParams) -> bool:
-    """Whether a region is larger than `max_size_m` at depth z (sqrt(area), back-projected)."""
-    return p.max_size_m is not None and np.sqrt(r.area) * z / cam.K[0, 0] > p.max_size_m
+    """Whether a region is larger than `max_size_m` at depth z."""
+    return p.max_size_m is not None and _size_m(r, cam, z) > p.max_size_m
 
 
 def _undersize(
@@ -446,9 +451,9 @@ def _undersize(
     depths: FloatArray,
     min_m: float,
 ) -> bool:
-    """Whether a matched region is smaller than `min_m` at its depth (sqrt(area) back-projected)."""
+    """Whether a matched region is smaller than `min_m` at its depth."""
     return min_m > 0 and any(
-        k >= 0 and np.sqrt(segs[c].regions[k].area) * float(z) / cam.K[0, 0] < min_m
+        k >= 0 and _size_m(segs[c].regions[k], cam, float(z)) < min_m
         for c, k, cam, z in zip(mt.cameras, mt.regions, cams, depths, strict=True)
     )
 
