@@ -149,21 +149,31 @@ def _residuals(x: FloatArray, pts: FloatArray) -> tuple[FloatArray, FloatArray]:
     Along the ray from the centre at angle phi in the ellipse's frame the ellipse lies at
     R(phi) = a k / sqrt(k^2 cos^2 phi + sin^2 phi) (k = b / a); the residual is |p - c| - R.
     """
-    cx, cy, a, k, th = (x[..., i : i + 1] for i in range(5))
+    cx, cy, a, k, th = np.moveaxis(x, -1, 0)[..., None]
     dx, dy = pts[:, 0] - cx, pts[:, 1] - cy
     s = np.maximum(np.hypot(dx, dy), 1e-9)
+    ux, uy = dx / s, dy / s
     ct, st = np.cos(th), np.sin(th)
-    cos, sin = (ct * dx + st * dy) / s, (ct * dy - st * dx) / s
+    cos, sin = ct * ux + st * uy, ct * uy - st * ux
     ig = 1.0 / np.sqrt(k * k * cos * cos + sin * sin)
     ig3 = ig * ig * ig
     dR = -a * k * (1.0 - k * k) * sin * cos * ig3  # dR / dphi (= d residual / d angle)
-    ss = s * s
-    J = np.stack(
-        (-dx / s - dR * dy / ss, -dy / s + dR * dx / ss, np.broadcast_to(-k * ig, dx.shape),
-         -a * sin * sin * ig3, dR),
-        axis=-1,
-    )  # fmt: skip
-    return np.asarray(s - a * k * ig), J
+    dRs = dR / s
+    J = np.empty((*dx.shape, 5))
+    J[..., 0] = -ux - dRs * uy
+    J[..., 1] = -uy + dRs * ux
+    J[..., 2] = -k * ig
+    J[..., 3] = -a * sin * sin * ig3
+    J[..., 4] = dR
+    return np.asarray(s + a * J[..., 2]), J
+
+
+_EYE5 = np.eye(5)
+
+
+def _robust_cost(r: FloatArray) -> FloatArray:
+    """Soft-L1 cost (scale 1 px) per start of residuals (S, N)."""
+    return np.asarray(np.sum(2.0 * (np.sqrt(1.0 + r * r) - 1.0), axis=-1))
 
 
 def _lm(
@@ -181,29 +191,25 @@ def _lm(
     Returns the parameters (S, 5), residuals (S, N), Jacobians (S, N, 5) and robust costs (S,).
     """
     S = x.shape[0]
-
-    def cost(r: FloatArray) -> FloatArray:
-        return np.asarray(np.sum(2.0 * (np.sqrt(1.0 + r * r) - 1.0), axis=-1))
-
     lam = np.full(S, 1e-2)
     r, J = _residuals(x, pts)
-    c = cost(r)
+    c = _robust_cost(r)
     active = np.ones(S, bool)
     for it in range(iterations):
-        w = 1.0 / np.sqrt(1.0 + r * r)
-        A = np.einsum("sni,sn,snj->sij", J, w, J)
-        g = np.einsum("sni,sn->si", J, w * r)
-        d = np.einsum("sii->si", A) + 1e-9
-        A = A + lam[:, None, None] * (d[:, :, None] * np.eye(5)[None])
-        step = np.stack([_solve(A[i], -g[i]) for i in range(S)])
+        Jw = J * (1.0 / np.sqrt(1.0 + r * r))[..., None]
+        A = np.einsum("sni,snj->sij", Jw, J)  # (not BLAS: its thread pool, see _solve)
+        g = np.einsum("sni,sn->si", Jw, r)
+        A += (lam[:, None] * (A.diagonal(axis1=1, axis2=2) + 1e-9))[:, None] * _EYE5
+        step = np.empty((S, 5))
+        for i in range(S):
+            step[i] = _solve(A[i], -g[i])
         xn = np.clip(x + step, lo, hi)
         rn, Jn = _residuals(xn, pts)
-        cn = cost(rn)
+        cn = _robust_cost(rn)
         better = (cn < c) & active
-        x = np.where(better[:, None], xn, x)
-        r = np.where(better[:, None], rn, r)
-        J = np.where(better[:, None, None], Jn, J)
-        small = (np.max(np.abs(step[:, :3]), axis=1) < p_tol) | (c - cn < 1e-3 * c)
+        if better.any():
+            x[better], r[better], J[better] = xn[better], rn[better], Jn[better]
+        small = (np.abs(step[:, :3]).max(axis=1) < p_tol) | (c - cn < 1e-3 * c)
         c = np.where(better, cn, c)
         lam = np.where(better, np.maximum(lam * 0.2, 1e-7), lam * 10.0)
         active &= ~(better & small) & (lam < 1e6)
@@ -294,8 +300,8 @@ def _finish(
     rms = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else np.inf
     # coverage: angular sectors around the centre holding inlier points
     ang = np.arctan2(pts[inl, 1] - x[1], pts[inl, 0] - x[0])
-    sectors = np.unique(np.floor((ang + np.pi) / (2 * np.pi) * 12).astype(int) % 12)
-    coverage = len(sectors) / 12.0
+    sectors = np.floor((ang + np.pi) / (2 * np.pi) * 12).astype(int) % 12
+    coverage = np.count_nonzero(np.bincount(sectors, minlength=12)) / 12.0
     Ji = J[inl] if inl.sum() > 5 else J
     std = np.inf  # no inliers (rms inf) or a singular normal matrix: the centre is not determined
     try:
