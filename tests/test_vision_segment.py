@@ -12,6 +12,7 @@ import pytest
 from vision.errors import VisionError
 from vision.segment import (
     LitchiParams,
+    _components,
     normalize_illumination,
     rose_mask,
     segment,
@@ -147,6 +148,22 @@ def test_illumination_normalisation_evens_brightness() -> None:
     left, right = out[:, 40:120].mean(), out[:, 200:280].mean()
     assert abs(left - right) / left < 0.25
     assert abs(float(img[:, 40:120].mean()) - float(img[:, 200:280].mean())) / img.mean() > 0.9
+
+
+def test_component_boxes_from_contours_equal_the_labelling_statistics() -> None:
+    # blobs inside holes of others, diagonal-only contacts, pixels on the border
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        m = (rng.random((60, 80)) < 0.45).astype(np.uint8) * 255
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+        m[20:40, 20:40] = 255
+        m[24:36, 24:36] = 0
+        m[28:31, 28:31] = 255
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        got_lab, boxes = _components(m)
+        assert np.array_equal(got_lab, lab)
+        assert [b[0] for b in boxes] == list(range(1, n))
+        assert [list(b[1:]) for b in boxes] == stats[1:, :4].tolist()
 
 
 def test_bad_input() -> None:
