@@ -397,8 +397,9 @@ def _setup(scenario: Scenario, seed: int, video: bool) -> _World:
     mujoco.mj_forward(model, data)
     base = model.body(f"{ARM_PREFIX}base").id
     T = (data.xmat[base].reshape(3, 3).copy(), data.xpos[base].copy())
-    # Start parked over the bin, jaws open: out of the cameras' view of the plant, and the pose
-    # every harvest ends in, so that every perception sees the plant unobstructed.
+    # Start parked over the bin, jaws open: the pose every harvest ends in and every perception
+    # looks from (the forearm stands in a corner of the right camera, over the ground:
+    # docs/harvest.md).
     park = _park_pose(arm, model, data, T)
     data.qpos[arm_qpos] = park
     data.ctrl[act] = park
