@@ -28,11 +28,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from sim.vision_score import MATCH_RADIUS_M, score, units
 from vision.camera import Rig
 from vision.pipeline import PipelineParams, run_pipeline
 from vision.segment import SEGMENTERS, rose_mask
-
-MATCH_RADIUS_M = 0.025
 
 
 def load_scene(d: Path) -> tuple[Rig, list[np.ndarray], list[dict], str]:
@@ -47,66 +46,6 @@ def load_scene(d: Path) -> tuple[Rig, list[np.ndarray], list[dict], str]:
     truth = json.loads((d / "truth.json").read_text())["blooms"]
     crop = "litchi" if any(b.get("fruit_positions") for b in truth) else "rose"
     return rig, images, truth, crop
-
-
-def units(truth: list[dict], crop: str, level: str = "unit") -> tuple[list[np.ndarray], np.ndarray]:
-    """Per unit, its candidate centres (k, 3) [m]; and whether it is 'seen'.
-
-    'Seen': at least two cameras see at least half of it (truth.json "visible"). Units are rose
-    blooms; for litchi, clusters (a target on any of a cluster's fruit counts for the cluster,
-    its error is the distance to that fruit) or, with level="fruit", single fruit (a fruit takes
-    its cluster's visibility, so hidden fruit of a seen cluster count as missed).
-    """
-    pos: list[np.ndarray] = []
-    seen = []
-    for b in truth:
-        s = sum(v >= 0.5 for v in b["visible"]) >= 2
-        if crop == "litchi" and level == "fruit":
-            for p in b["fruit_positions"]:
-                pos.append(np.array([p], float))
-                seen.append(s)
-        elif crop == "litchi":
-            pos.append(np.array(b["fruit_positions"], float).reshape(-1, 3))
-            seen.append(s)
-        else:
-            pos.append(np.array([b["position"]], float))
-            seen.append(s)
-    return pos, np.array(seen, bool)
-
-
-def score(targets: np.ndarray, pos: list[np.ndarray], seen: np.ndarray) -> dict[str, float]:
-    """Association within 25 mm; recall over seen units, precision over all targets.
-
-    Every target within 25 mm of a unit is a true target (a cluster has many fruit, so many
-    targets); a unit is found when some target lies within 25 mm of it; its error is that of its
-    nearest target. Targets farther than 25 mm from every unit are false.
-    """
-    n_t, n_u = len(targets), len(pos)
-    d = np.full((n_t, n_u), np.inf)
-    for j, p in enumerate(pos):
-        if n_t and len(p):
-            d[:, j] = np.linalg.norm(targets[:, None] - p[None], axis=2).min(axis=1)
-    near = d <= MATCH_RADIUS_M
-    true_t = near.any(axis=1) if n_u else np.zeros(n_t, bool)
-    hit = near.any(axis=0) if n_t else np.zeros(n_u, bool)
-    best = d.min(axis=0) * 1e3 if n_t else np.zeros(n_u)
-    errs = best[hit]
-    errs_seen = best[hit & seen]
-    # duplicates: true targets beyond one per unit (for roses, two targets on one bloom)
-    claimed = int(hit.sum())
-    return {
-        "seen": int(seen.sum()),
-        "found_seen": int((hit & seen).sum()),
-        "targets": n_t,
-        "true": int(true_t.sum()),
-        "false": int((~true_t).sum()),
-        "duplicates": max(0, int(true_t.sum()) - claimed),
-        "err_sum_mm": float(errs.sum()),
-        "n_err": len(errs),
-        "err_seen_sum_mm": float(errs_seen.sum()),
-        "n_seen_err": len(errs_seen),
-        "err_max_mm": float(errs.max(initial=0.0)),
-    }
 
 
 def bench_scenes(
