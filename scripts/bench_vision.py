@@ -123,6 +123,21 @@ def print_scene_rows(rows: dict[str, dict[str, float]]) -> None:
         )
 
 
+def _red_boxes_in_pieces(cents: list[tuple[float, float]], objects: list[dict]) -> int:
+    """Red boxes that own two or more regions, each region owned by the box (of those that
+    hold its centroid) whose centre is nearest: boxes overlap in a truss."""
+    boxes = np.array([o["bbox"] for o in objects], float).reshape(-1, 4)
+    mid = (boxes[:, :2] + boxes[:, 2:]) / 2
+    owners = []
+    for c in cents:
+        holds = (boxes[:, :2] <= c).all(axis=1) & (c <= boxes[:, 2:]).all(axis=1)
+        if holds.any():
+            d = np.where(holds, np.linalg.norm(mid - c, axis=1), np.inf)
+            owners.append(int(d.argmin()))
+    counts = np.bincount(owners, minlength=len(objects))
+    return sum(int(counts[i] > 1) for i, o in enumerate(objects) if o["class"] == "red")
+
+
 def bench_realdata(root: Path) -> None:
     """Red-fruit segmentation recall / precision on the annotated photos (and a plain HSV)."""
     ann = json.loads((root / "annotations.json").read_text())["images"]
@@ -139,7 +154,7 @@ def bench_realdata(root: Path) -> None:
         ("rose", lambda im: [tuple(r.centroid) for r in SEGMENTERS["rose"](im).regions]),
         ("plain-hsv", hsv_plain),
     ):
-        boxes_hit = boxes = regions_in = regions = 0
+        boxes_hit = boxes = regions_in = regions = split = 0
         t_ms = []
         for rec in ann:
             f = root / rec["file"]
@@ -155,11 +170,14 @@ def bench_realdata(root: Path) -> None:
 
             boxes += len(red)
             boxes_hit += sum(any(inside(c, b) for c in cents) for b in red)
+            # a fruit cut into pieces scores as found and its pieces as inside: count it apart
+            split += _red_boxes_in_pieces(cents, rec["objects"])
             regions += len(cents)
             regions_in += sum(any(inside(c, b) for b in allb) for c in cents)
         print(
             f"{name:10s} red boxes found {boxes_hit / max(1, boxes):6.1%} ({boxes_hit}/{boxes}),"
             f" regions inside a box {regions_in / max(1, regions):6.1%} ({regions_in}/{regions}),"
+            f" red boxes in pieces {split / max(1, boxes_hit):6.1%} of found ({split}),"
             f" median {statistics.median(t_ms):.0f} ms/photo (1344x1008)"
         )
 

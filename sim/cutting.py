@@ -157,7 +157,7 @@ class Cutter:
             if not pads >= self.pads:
                 continue
             local, axis_c = self._stub_in_clipper(data, int(g[0]))
-            closed = gap <= self._closed_gap(axis_c, self.stem_radius[i])
+            closed = gap <= self._closed_gap(axis_c, float(self.stem_radius[i]))
             if closed and self._between_jaws(local):
                 data.eq_active[self.weld[i]] = False
                 cut.append(int(i))

@@ -13,6 +13,7 @@ from vision.errors import VisionError
 from vision.segment import (
     LitchiParams,
     _components,
+    fill_holes,
     normalize_illumination,
     rose_mask,
     segment,
@@ -50,12 +51,12 @@ def real_scores() -> tuple[float, float]:
 
 
 def test_red_fruit_recall_on_real_photos(real_scores: tuple[float, float]) -> None:
-    # issue 3 target: >= 90 % of the red boxes hold a region centroid (measured 92.2 %)
+    # issue 3 target: >= 90 % of the red boxes hold a region centroid (measured 91.8 %)
     assert real_scores[0] >= 0.90
 
 
 def test_red_fruit_precision_target_on_real_photos(real_scores: tuple[float, float]) -> None:
-    # issue 3 target: >= 90 % of the regions lie in a fruit box (measured 91.9 %; 84.9 % before
+    # issue 3 target: >= 90 % of the regions lie in a fruit box (measured 91.0 %; 84.9 % before
     # the disc split and the darkness test; a plain HSV threshold reaches 70 %)
     assert real_scores[1] >= 0.90
 
@@ -110,6 +111,31 @@ def test_litchi_splits_overlapping_fruit(sep: float) -> None:
     # a part's centroid moves away from the overlap (~3 px here); within 0.2 radii
     for cx, cy in [*centres, (250, 60)]:
         assert np.linalg.norm(c - (cx, cy), axis=1).min() < 0.2 * 24
+
+
+def test_litchi_fills_a_highlight_inside_a_fruit() -> None:
+    # a large red fruit with a white specular highlight in its middle: left open, the hole makes
+    # the disc split cut the fruit into wedges around it; filled, the fruit is one region
+    img = np.full((240, 320, 3), (40, 110, 40), np.uint8)
+    cv2.circle(img, (160, 120), 50, (40, 40, 200), -1)
+    cv2.circle(img, (160, 120), 10, (200, 230, 240), -1)
+    seg = segment_litchi(img, LitchiParams(hough=False))
+    assert len(seg.regions) == 1
+    assert np.allclose(seg.regions[0].centroid, (160, 120), atol=1.0)
+    wedges = segment_litchi(img, LitchiParams(hough=False, hole_max_frac=0.0))
+    assert len(wedges.regions) >= 3
+
+
+def test_fill_holes_keeps_large_holes_open() -> None:
+    m = np.zeros((120, 240), np.uint8)
+    cv2.circle(m, (60, 60), 40, 255, -1)
+    cv2.circle(m, (60, 60), 8, 0, -1)  # 4 % of the disc: filled
+    cv2.circle(m, (180, 60), 40, 255, -1)
+    cv2.circle(m, (180, 60), 30, 0, -1)  # 56 %: a ring of fruit around a gap stays open
+    out = fill_holes(m, 0.1)
+    assert out[60, 60] == 255 and out[60, 180] == 0
+    assert np.array_equal(out[:, 120:], m[:, 120:])
+    assert np.array_equal(fill_holes(m, 0.0), m)
 
 
 def test_litchi_views_share_one_colour_model() -> None:

@@ -152,6 +152,10 @@ class LitchiParams:
         open_px: Opening kernel size [px].
         close_frac: Closing disk diameter as a fraction of min(H, W): bridges the gaps that a
             calyx or a thin stem cuts through one fruit (the split step re-separates fruit).
+        hole_max_frac: Fill the holes of a component no larger than this fraction of the area
+            its outer contour encloses (0: none). A specular highlight or a calyx in the middle
+            of a large fruit is such a hole; left open, the disc split cuts the fruit around it
+            into wedges.
         split_by_discs: Split touching fruit by a greedy cover with inscribed discs
             (`_split_discs`) instead of by repeated erosion (`split`).
         disc_split_area: A component is split only when larger than this many times the area
@@ -189,6 +193,7 @@ class LitchiParams:
     fruit_chroma_min: float = 28.0
     open_px: int = 5
     close_frac: float = 0.0
+    hole_max_frac: float = 0.1
     split_by_discs: bool = True
     disc_split_area: float = 1.3
     disc_min_r: float = 0.5
@@ -599,11 +604,33 @@ def _fruit_mask_at(image: U8Array, p: LitchiParams, f: int) -> U8Array:
     return np.asarray(np.take(lut, _lut_index(lab)), np.uint8)
 
 
+def fill_holes(mask: U8Array, max_frac: float) -> U8Array:
+    """The 0/255 mask with each hole filled whose area is at most `max_frac` of the area the
+    enclosing component's outer contour holds (anything inside the hole joins it)."""
+    if max_frac <= 0:
+        return mask
+    contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
+        return mask
+    h = hierarchy[0]
+    holes = [
+        c
+        for c, (_, _, _, parent) in zip(contours, h, strict=True)
+        if parent >= 0 and cv2.contourArea(c) <= max_frac * cv2.contourArea(contours[parent])
+    ]
+    if not holes:
+        return mask
+    out = mask.copy()
+    cv2.drawContours(out, holes, -1, 255, thickness=cv2.FILLED)
+    return out
+
+
 def _morphology(mask: U8Array, p: LitchiParams, f: int) -> U8Array:
     open_px = max(3, round(p.open_px / f) | 1) if p.open_px >= 3 else 0
     out = _opening(mask, open_px) if open_px >= 3 else mask
     close = round(p.close_frac * min(out.shape)) | 1
-    return _closing(out, close) if close >= 3 else out
+    out = _closing(out, close) if close >= 3 else out
+    return fill_holes(out, p.hole_max_frac)
 
 
 def litchi_mask(image: U8Array, params: LitchiParams | None = None) -> U8Array:
