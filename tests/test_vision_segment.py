@@ -51,12 +51,12 @@ def real_scores() -> tuple[float, float]:
 
 
 def test_red_fruit_recall_on_real_photos(real_scores: tuple[float, float]) -> None:
-    # issue 3 target: >= 90 % of the red boxes hold a region centroid (measured 91.8 %)
+    # issue 3 target: >= 90 % of the red boxes hold a region centroid (measured 92.2 %)
     assert real_scores[0] >= 0.90
 
 
 def test_red_fruit_precision_target_on_real_photos(real_scores: tuple[float, float]) -> None:
-    # issue 3 target: >= 90 % of the regions lie in a fruit box (measured 91.0 %; 84.9 % before
+    # issue 3 target: >= 90 % of the regions lie in a fruit box (measured 91.9 %; 84.9 % before
     # the disc split and the darkness test; a plain HSV threshold reaches 70 %)
     assert real_scores[1] >= 0.90
 
@@ -115,14 +115,14 @@ def test_litchi_splits_overlapping_fruit(sep: float) -> None:
 
 def test_litchi_fills_a_highlight_inside_a_fruit() -> None:
     # a large red fruit with a white specular highlight in its middle: left open, the hole makes
-    # the disc split cut the fruit into wedges around it; filled, the fruit is one region
+    # the disc split cut the fruit into wedges around it; filled (an option), one region
     img = np.full((240, 320, 3), (40, 110, 40), np.uint8)
     cv2.circle(img, (160, 120), 50, (40, 40, 200), -1)
     cv2.circle(img, (160, 120), 10, (200, 230, 240), -1)
-    seg = segment_litchi(img, LitchiParams(hough=False))
+    seg = segment_litchi(img, LitchiParams(hough=False, hole_max_frac=0.1))
     assert len(seg.regions) == 1
     assert np.allclose(seg.regions[0].centroid, (160, 120), atol=1.0)
-    wedges = segment_litchi(img, LitchiParams(hough=False, hole_max_frac=0.0))
+    wedges = segment_litchi(img, LitchiParams(hough=False))  # the default leaves holes open
     assert len(wedges.regions) >= 3
 
 

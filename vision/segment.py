@@ -155,7 +155,9 @@ class LitchiParams:
         hole_max_frac: Fill the holes of a component no larger than this fraction of the area
             its outer contour encloses (0: none). A specular highlight or a calyx in the middle
             of a large fruit is such a hole; left open, the disc split cuts the fruit around it
-            into wedges.
+            into wedges. Off: at 0.1 the real photos' fruit in pieces fell 182 -> 163, but the
+            gaps between a rendered litchi cluster's fruit are holes too, and litchi_default
+            0-23 lost 18 of 368 fruit (0.03: 14) and gained 3 false targets (docs/vision.md).
         split_by_discs: Split touching fruit by a greedy cover with inscribed discs
             (`_split_discs`) instead of by repeated erosion (`split`).
         disc_split_area: A component is split only when larger than this many times the area
@@ -193,7 +195,7 @@ class LitchiParams:
     fruit_chroma_min: float = 28.0
     open_px: int = 5
     close_frac: float = 0.0
-    hole_max_frac: float = 0.1
+    hole_max_frac: float = 0.0
     split_by_discs: bool = True
     disc_split_area: float = 1.3
     disc_min_r: float = 0.5
@@ -688,20 +690,30 @@ def _region(mask: BoolArray, x0: int, y0: int) -> Region | None:
     )
 
 
-def split_in_two(region: Region, iterations: int = 10) -> tuple[Region, Region] | None:
+def split_in_two(
+    region: Region, iterations: int = 10, axis: FloatArray | None = None
+) -> tuple[Region, Region] | None:
     """Two parts of a region by 2-means on its pixel coordinates (deterministic).
 
     For two blooms merged into one region with no neck the erosion split can cut (one in
-    front of the other): the parts start as the two sides of the region's long axis. None when
-    a part would hold less than a quarter of the region.
+    front of the other): the parts start as the two sides of the region's long axis. With
+    `axis` (a unit vector (2,)), the 2-means runs on the coordinate along it alone, so the cut
+    runs across `axis` whatever the region's shape (two blooms stacked across a stereo pair's
+    epipolar lines are cut the same way in both views). None when a part would hold less than a
+    quarter of the region.
     """
     ys, xs = np.nonzero(region.mask)
     P = np.stack([xs, ys], axis=1).astype(np.float32)
     centred = P - P.mean(axis=0)
-    _, vecs = np.linalg.eigh(np.cov(centred.T))
-    start = (centred @ vecs[:, -1] > 0).astype(np.int32)[:, None]
+    if axis is None:
+        _, vecs = np.linalg.eigh(np.cov(centred.T))
+        start = (centred @ vecs[:, -1] > 0).astype(np.int32)[:, None]
+        feats = P
+    else:
+        feats = np.ascontiguousarray((centred @ np.asarray(axis, np.float32))[:, None])
+        start = (feats > 0).astype(np.int32)
     crit = (cv2.TERM_CRITERIA_MAX_ITER + cv2.TERM_CRITERIA_EPS, iterations, 1e-3)
-    _, labels, _ = cv2.kmeans(P, 2, start, crit, 1, cv2.KMEANS_USE_INITIAL_LABELS)
+    _, labels, _ = cv2.kmeans(feats, 2, start, crit, 1, cv2.KMEANS_USE_INITIAL_LABELS)
     side = labels.ravel() == 1
     if min(int(side.sum()), int((~side).sum())) < 0.25 * len(P):
         return None
