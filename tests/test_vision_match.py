@@ -385,6 +385,59 @@ def test_halves_of_stacked_merged_blooms_take_the_disparity_of_their_outline() -
     assert leaf[:, 0].min() < 0.006  # the upper bloom, whole in both views
 
 
+def test_a_region_splits_across_a_given_axis() -> None:
+    # two wide blooms one above the other, the union wider than tall: the long-axis cut runs
+    # between left and right, the cut across the (vertical) axis between upper and lower
+    yy, xx = np.mgrid[0:80, 0:140]
+    mask = (((xx - 70) / 60) ** 2 + ((yy - 25) / 20) ** 2 <= 1) | (
+        ((xx - 70) / 60) ** 2 + ((yy - 52) / 20) ** 2 <= 1
+    )
+    merged = Region(np.zeros(2), (100, 100, 240, 180), int(mask.sum()), mask, 40.0)
+    free = split_in_two(merged)
+    assert free is not None and abs(free[0].centroid[1] - free[1].centroid[1]) < 2
+    parts = split_in_two(merged, axis=np.array([0.0, 1.0]))
+    assert parts is not None
+    ys = sorted(float(p.centroid[1]) for p in parts)
+    assert abs(ys[0] - 122) < 4 and abs(ys[1] - 155) < 4
+    assert all(abs(float(p.centroid[0]) - 170) < 1 for p in parts)
+
+
+def _wide_stacked(x_offset_px: float) -> tuple[list[np.ndarray], Rig, np.ndarray]:
+    """Two wide blooms (34 mm, 0.6 as tall as wide) merged one above the other, the lower one
+    10 cm behind; its centre `x_offset_px` to the left of the upper's midway between the views
+    (0: to the right in one view, to the left in the other)."""
+    rig = line_rig(2, 0.1)
+    up, low = np.array([0.0, 0.95, 0.01]), np.array([0.0, 1.05, -0.01])
+    mid = lambda c: np.mean([cam.project(c[None])[0][0] for cam in rig.cameras])  # noqa: E731
+    low[0] += (mid(up) - mid(low) + x_offset_px) * 1.05 / rig.cameras[0].K[0, 0]
+    images = []
+    for cam in rig.cameras:
+        im = np.full((cam.height, cam.width, 3), (60, 110, 70), np.uint8)
+        for c, colour in ((low, (150, 120, 235)), (up, (120, 60, 220))):
+            uv = np.round(cam.project(c[None])[0] * 16).astype(int)
+            r = cam.K[0, 0] * 0.034 / cam.depth(c[None])[0] * 16
+            axes = (round(r), round(0.6 * r))
+            cv2.ellipse(im, (int(uv[0]), int(uv[1])), axes, 0, 0, 360, colour, -1, cv2.LINE_AA, 4)
+        images.append(im)
+    return images, rig, np.array([up, low])
+
+
+@pytest.mark.parametrize("x_offset_px", [0.0, 6.0])
+def test_wide_blooms_stacked_across_the_lines_split_the_same_way_in_both_views(
+    x_offset_px: float,
+) -> None:
+    """The merged region's long axis differs between the views (or is the same but pairs
+    crosswise on the same rows): the split falls back to the cut across the epipolar lines.
+    Before, 0 targets at 6 px and at 0 px one false target 21 cm from both blooms."""
+    images, rig, blooms = _wide_stacked(x_offset_px)
+    loc = run_pipeline(images, rig, "rose")
+    assert len(loc.matches) == 1  # one region in each view
+    pos = np.array([t.position for t in loc.targets]).reshape(-1, 3)
+    d = np.linalg.norm(pos[:, None] - blooms[None], axis=2)
+    assert d.shape == (2, 2) and np.all(d.min(axis=0) < 0.012)  # measured 5.6 / 2.6, 5.6 / 11.2
+    assert np.all(d.min(axis=1) < 0.012)  # no false target
+
+
 def test_a_litchi_fragment_too_small_for_a_fruit_gives_no_target() -> None:
     """A red crumb 8 mm across (a fruit's sliver between leaves) matched in both views is no
     fruit target by default (`MIN_SIZE_M`), while the 32 mm fruit beside it is."""

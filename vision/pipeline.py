@@ -216,6 +216,8 @@ SPLIT_MIN_SEP_M = 0.035
 # lines; the halves of three or more merged blooms need not (rose scenes: kept halves 0.0-1.4
 # px, the halves that fell between blooms 0.9-2.2 px) [px].
 SPLIT_MAX_RMS_PX = 1.5
+# Halves whose centroids lie fewer pixels apart along the epipolar lines have no clear order.
+SPLIT_ORDER_PX = 3.0
 
 
 @dataclass(frozen=True)
@@ -462,6 +464,12 @@ def _in_range(depths: FloatArray, p: PipelineParams) -> bool:
     return bool(np.all(depths >= p.near_m) and np.all(depths <= p.far_m))
 
 
+def _crossed(order_a: float, order_b: float) -> bool:
+    """Whether two halves' order along the epipolar lines [px] is reversed between the views,
+    both clearly ordered (more than `SPLIT_ORDER_PX` apart; order_a 0: no order to keep)."""
+    return order_a * order_b < 0 and min(abs(order_a), abs(order_b)) > SPLIT_ORDER_PX
+
+
 def _split_merged(
     segs: Sequence[Segmentation],
     rig: Rig,
@@ -481,14 +489,37 @@ def _split_merged(
     regions = [segs[c].regions[k] for c, k in zip(mt.cameras, mt.regions, strict=True)]
     if not all(_oversize(r, c, float(z), p) for r, c, z in zip(regions, cams, depths, strict=True)):
         return []
-    a, b = split_in_two(regions[0]), split_in_two(regions[1])
-    if a is None or b is None:
+    # The cut along each region's long axis first; when its halves do not correspond (the
+    # merged region's long axis differs between the views: two blooms stacked across the
+    # epipolar lines, the pair wider than tall in one view), the cut across the lines, which
+    # keeps the halves' rows in both views. Every half of a with every half of b; the pairing
+    # of lower reprojection error wins. (The cut across the lines always corresponds across the
+    # lines, so its error cannot rank it against the other.)
+    _, e = epipolar_direction(cams[0], cams[1], regions[0].centroid)
+    across = np.array([-e[1], e[0]])
+    best: list[tuple[Region, Region, Triangulation]] = []
+    for axis in (None, across):
+        a, b = split_in_two(regions[0], axis=axis), split_in_two(regions[1], axis=axis)
+        if a is None or b is None:
+            continue
+        ij = ((0, 0), (1, 1), (0, 1), (1, 0))
+        tris = triangulate_many(cams, np.array([[a[i].centroid, b[j].centroid] for i, j in ij]))
+        pairs = [(a[i], b[j], t) for (i, j), t in zip(ij, tris, strict=True)]
+        # halves side by side along the lines keep their order in both views (the ordering
+        # constraint): crossed, two halves on the same rows pair with no reprojection error
+        # at a depth where no bloom is
+        da = a[1].centroid - a[0].centroid
+        order_a = float(da @ e) if abs(float(da @ e)) > abs(float(da @ across)) else 0.0
+        pairings = [
+            two
+            for two in (pairs[:2], pairs[2:])
+            if not _crossed(order_a, float((two[1][1].centroid - two[0][1].centroid) @ e))
+        ]
+        best = min(pairings, key=lambda two: max(t.rms_px for *_, t in two))
+        if min(t.rms_px for *_, t in best) <= SPLIT_MAX_RMS_PX:
+            break
+    if not best:
         return []
-    # every half of a with every half of b at once; the pairing of lower reprojection wins
-    ij = ((0, 0), (1, 1), (0, 1), (1, 0))
-    tris = triangulate_many(cams, np.array([[a[i].centroid, b[j].centroid] for i, j in ij]))
-    pairs = [(a[i], b[j], t) for (i, j), t in zip(ij, tris, strict=True)]
-    best = min(pairs[:2], pairs[2:], key=lambda two: max(t.rms_px for *_, t in two))
     # The halves' disparity comes from the ends of their outline on the epipolar lines, as a
     # whole bloom's does (`edge_pixel`), not from their centroids: the split cuts the two views
     # at different places when a leaf or the other bloom hides a different part in each (such
