@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -25,7 +27,7 @@ from vision.pipeline import (
     plausible_match,
     run_pipeline,
 )
-from vision.segment import Region, Segmentation, split_in_two
+from vision.segment import Region, Segmentation, segment_rose, split_in_two
 from vision.synthetic import Scene, Sphere, hsv_to_bgr, line_rig, make_scene, render_rig
 
 
@@ -436,6 +438,62 @@ def test_wide_blooms_stacked_across_the_lines_split_the_same_way_in_both_views(
     d = np.linalg.norm(pos[:, None] - blooms[None], axis=2)
     assert d.shape == (2, 2) and np.all(d.min(axis=0) < 0.012)  # measured 5.6 / 2.6, 5.6 / 11.2
     assert np.all(d.min(axis=1) < 0.012)  # no false target
+
+
+def _one_view_merge(dx: float) -> tuple[list[np.ndarray], Rig, np.ndarray]:
+    """A bloom 0.9 m away and one 20 cm behind it, `dx` to its right: they merge into one
+    region in the left view and stand apart in the right one (the disparities differ)."""
+    rig = line_rig(2, 0.1)
+    blooms = np.array([[0.0, 0.9, 0.0], [dx, 1.1, 0.004]])
+    images = []
+    for cam in rig.cameras:
+        im = np.full((cam.height, cam.width, 3), (60, 110, 70), np.uint8)
+        for c, colour in ((blooms[1], (150, 120, 235)), (blooms[0], (120, 60, 220))):
+            uv = np.round(cam.project(c[None])[0] * 16).astype(int)
+            r = cam.K[0, 0] * 0.03 / cam.depth(c[None])[0] * 16
+            axes = (round(r), round(0.6 * r))
+            cv2.ellipse(im, (int(uv[0]), int(uv[1])), axes, 0, 0, 360, colour, -1, cv2.LINE_AA, 4)
+        images.append(im)
+    return images, rig, blooms
+
+
+@pytest.mark.parametrize("dx", [0.05, 0.06])
+def test_two_blooms_that_one_view_merges_give_two_targets(dx: float) -> None:
+    """The merged region's halves pair with the other view's two regions (`_split_one_view`);
+    before, the match failed the size check and neither bloom had a target."""
+    images, rig, blooms = _one_view_merge(dx)
+    assert [len(segment_rose(im).regions) for im in images] == [1, 2]
+    pos = np.array([t.position for t in run_pipeline(images, rig, "rose").targets]).reshape(-1, 3)
+    d = np.linalg.norm(pos[:, None] - blooms[None], axis=2)
+    assert d.shape == (2, 2) and np.all(d.min(axis=0) < 0.008)  # measured 6.4 / 4.2, 4.4 / 1.2
+    assert np.all(d.min(axis=1) < 0.008)
+
+
+def test_well_agreeing_silhouettes_keep_the_aligned_pixel_when_the_ends_disagree() -> None:
+    """One bloom 8 px wider in the right view at its far end (e.g. an outline point nearer the
+    camera there): the ends' median takes the far side's shift, 6 px from where the whole
+    silhouettes align (correlation 0.97); the aligned pixel is kept. 4 px wider: the ends'
+    pixel (2 px from the aligned one) stands."""
+    rig = line_rig(2, 0.1)
+    h, w = rig.cameras[0].height, rig.cameras[0].width
+
+    def view(cx: int, half_w: int) -> np.ndarray:
+        im = np.full((h, w, 3), (60, 110, 70), np.uint8)
+        axes = (half_w * 16, 18 * 16)
+        cv2.ellipse(im, (cx * 16, 240 * 16), axes, 0, 0, 360, (120, 60, 220), -1, cv2.LINE_AA, 4)
+        return im
+
+    p = AlignParams(edges=True, step_px=0.5)  # the pipeline's, with the ends
+    for extra, keeps_aligned in ((8, True), (4, False)):
+        sa, sb = segment_rose(view(360, 30)), segment_rose(view(270 + extra // 2, 30 + extra // 2))
+        ra, rb = sa.regions[0], sb.regions[0]
+        m = Match((0, 1), (0, 0), np.array([ra.centroid, rb.centroid]), 1.0)
+        ends = edge_pixel(rig[0], rig[1], ra, rb)
+        assert ends is not None and abs(ends[0] - (270 + extra)) < 0.5
+        got = refine_match(rig, [sa, sb], m, p).pixels[1]
+        off = refine_match(rig, [sa, sb], m, replace(p, edge_max_dev_px=np.inf)).pixels[1]
+        assert np.allclose(off, ends)
+        assert (np.linalg.norm(got - ends) > 3.5) == keeps_aligned
 
 
 def test_a_litchi_fragment_too_small_for_a_fruit_gives_no_target() -> None:

@@ -635,6 +635,12 @@ class AlignParams:
             gain on the rendered scenes, so off by default; docs/vision.md).
         edges: Then take the disparity from the silhouette ends line by line (`edge_pixel`:
             robust to an occluder forming one side of the silhouette), when enough ends exist.
+        edge_trust_agreement: With `edges`, keep the aligned pixel instead when the aligned
+            silhouettes correlate at least this well (the views see the same outline, so the
+            alignment is not biased by an occluder) ...
+        edge_max_dev_px: ... and the ends' pixel lies farther than this from it [px]: an end
+            that belongs to something else (a bloom behind, merged into the region in one
+            view) moved the disparity. Measured on five rose scene sets (docs/vision.md).
     """
 
     search_radius_frac: float = 0.6
@@ -642,6 +648,8 @@ class AlignParams:
     step_px: float = 0.25
     symmetric: bool = False
     edges: bool = True
+    edge_trust_agreement: float = 0.92
+    edge_max_dev_px: float = 3.5
 
 
 def _soft_mask(r: Region, pad: int, sigma: float) -> npt.NDArray[np.float32]:
@@ -796,12 +804,22 @@ def refine_match(
         c, r = m.cameras[k], m.regions[k]
         if r >= 0:
             rb = segs[c].regions[r]
-            ep = None
+            ep, one_side = None, False
             if p is None or p.edges:
-                ep = edge_pixel(rig[c0], rig[c], ra, rb)
+                ep, one_side = edge_pixel_sided(rig[c0], rig[c], ra, rb)
             if ep is not None and not (p is not None and p.symmetric):
-                # the ends give the disparity: the alignment only measures the agreement there
+                # the ends give the disparity (the alignment only measures the agreement there),
+                # unless one side's ends alone gave it and the whole silhouettes agree well at a
+                # pixel far from it: then that side's ends were not an occluder's
+                q = p or AlignParams()
                 pix[k], a = ep, silhouette_agreement(ra, rb, ep, p)
+                if one_side and np.isfinite(q.edge_max_dev_px):
+                    al, a_al = align_pixel(rig[c0], rig[c], ra, rb, p)
+                    if (
+                        a_al >= q.edge_trust_agreement
+                        and np.linalg.norm(al - ep) > q.edge_max_dev_px
+                    ):
+                        pix[k], a = al, a_al
                 agree = min(agree, a)
                 continue
             pix[k], a = align_pixel(rig[c0], rig[c], ra, rb, p)
@@ -909,7 +927,22 @@ def edge_pixel(
     p: EdgeParams | None = None,
     side: int | None = None,
 ) -> FloatArray | None:
-    """The pixel of b that corresponds to a's centroid, from the silhouette ends line by line.
+    """The pixel of b that corresponds to a's centroid, from the silhouette ends line by line
+    (`edge_pixel_sided` without its second value)."""
+    return edge_pixel_sided(cam_a, cam_b, ra, rb, p, side)[0]
+
+
+def edge_pixel_sided(
+    cam_a: Camera,
+    cam_b: Camera,
+    ra: Region,
+    rb: Region,
+    p: EdgeParams | None = None,
+    side: int | None = None,
+) -> tuple[FloatArray | None, bool]:
+    """The pixel of b that corresponds to a's centroid, from the silhouette ends line by line;
+    and whether one side's ends alone gave it (the sides disagreed by more than
+    `side_gap_px`).
 
     Lines run along b's epipolar direction through a's centroid; the same direction is used in
     both images (cameras of a rig are near-parallel). `side` 0 / 1 uses only the ends nearer /
@@ -934,7 +967,7 @@ def edge_pixel(
     s = np.arange(np.floor(s_lo) - 3.0, np.ceil(s_hi) + 3.0 + 1e-9, p.step_px)
     t = np.arange(np.ceil(t_lo), np.floor(t_hi) + 1.0)
     if len(t) == 0:
-        return None
+        return None, False
     pad = int(np.ceil(3 * p.blur_px)) + 1
     T = len(t)
     bases = np.stack((ra.centroid[None] + t[:, None] * n[None], q0[None] + t[:, None] * n[None]))
@@ -968,13 +1001,15 @@ def edge_pixel(
     near_side, far_side = out
     if side is not None:  # one end only (the other is not the bloom's outline)
         if len(out[side]) < p.min_samples:
-            return None
-        return np.asarray(q0 + _median(out[side]) * e, dtype=np.float64)
+            return None, False
+        return np.asarray(q0 + _median(out[side]) * e, dtype=np.float64), False
     if len(near_side) + len(far_side) < 2 * p.min_samples:
-        return None
+        return None, False
     shift = _median(np.concatenate(out))
+    one_side = False
     if len(near_side) >= p.min_samples and len(far_side) >= p.min_samples:
         m_lo, m_hi = _median(near_side), _median(far_side)
         if abs(m_lo - m_hi) > p.side_gap_px:
             shift = max(m_lo, m_hi)  # an occluder's end is nearer: smaller shift along e
-    return np.asarray(q0 + shift * e, dtype=np.float64)
+            one_side = True
+    return np.asarray(q0 + shift * e, dtype=np.float64), one_side

@@ -216,6 +216,8 @@ SPLIT_MIN_SEP_M = 0.035
 # lines; the halves of three or more merged blooms need not (rose scenes: kept halves 0.0-1.4
 # px, the halves that fell between blooms 0.9-2.2 px) [px].
 SPLIT_MAX_RMS_PX = 1.5
+SPLIT_ONE_VIEW_RMS_PX = 2.5
+SPLIT_AREA_RATIO = 2.0
 # Halves whose centroids lie fewer pixels apart along the epipolar lines have no clear order.
 SPLIT_ORDER_PX = 3.0
 
@@ -307,6 +309,14 @@ def run_pipeline(
         pix = np.stack([kept[k].pixels for k in ks])
         for k, one in zip(ks, triangulate_many([rig[c] for c in cam_ids], pix), strict=True):
             tris[k] = one
+    # regions in no match, per camera (partners for a bloom that one view merges with another)
+    used: list[set[int]] = [set() for _ in rig.cameras]
+    for mt in matches:
+        for c, k in zip(mt.cameras, mt.regions, strict=True):
+            used[c].add(k)
+    unmatched = [
+        [k for k in range(len(sg.regions)) if k not in used[c]] for c, sg in enumerate(segs)
+    ]
     # (target, match, depth in each matched camera, agreement below min_agreement)
     found: list[tuple[Target, Match, FloatArray, bool]] = []
     halves: list[tuple[Target, Match, FloatArray, bool]] = []  # of merged blooms (split_merged)
@@ -321,7 +331,13 @@ def run_pipeline(
         if not plausible_match(segs, rig, mt, depths, p_check):
             if split_merged:
                 parts = _split_merged(segs, rig, mt, tri, depths, p)
+                parts = parts or _split_one_view(segs, rig, mt, depths, p, unmatched)
+                parts = parts or _split_merged(segs, rig, mt, tri, depths, p, all_views=False)
                 halves += [(t, mt, z, False) for t, z in parts]
+            continue
+        parts = _merged_in_one_view(segs, rig, mt, p, unmatched) if split_merged else []
+        if parts:
+            halves += [(t, mt, z, False) for t, z in parts]
             continue
         pos, pix = tri.position, mt.pixels
         if p.fit_cut:
@@ -477,8 +493,11 @@ def _split_merged(
     tri: Triangulation,
     depths: FloatArray,
     p: PipelineParams,
+    all_views: bool = True,
 ) -> list[tuple[Target, FloatArray]]:
-    """Targets of the two blooms merged in a stereo match's regions (see `split_merged`).
+    """Targets of the two blooms merged in a stereo match's regions (see `split_merged`): its
+    regions are too large for one bloom at the match's depth in every view (`all_views`) or in
+    one at least (the merged match's depth is itself uncertain).
 
     Halves nearer than `SPLIT_MIN_SEP_M` to each other are one large bloom: its target is the
     whole match's.
@@ -487,7 +506,8 @@ def _split_merged(
         return []
     cams = [rig[c] for c in mt.cameras]
     regions = [segs[c].regions[k] for c, k in zip(mt.cameras, mt.regions, strict=True)]
-    if not all(_oversize(r, c, float(z), p) for r, c, z in zip(regions, cams, depths, strict=True)):
+    over = [_oversize(r, c, float(z), p) for r, c, z in zip(regions, cams, depths, strict=True)]
+    if not (all(over) if all_views else any(over)):
         return []
     # The cut along each region's long axis first; when its halves do not correspond (the
     # merged region's long axis differs between the views: two blooms stacked across the
@@ -520,20 +540,37 @@ def _split_merged(
             break
     if not best:
         return []
+    out = _half_targets(cams, mt.cameras, best, 0, p)
+    if len(out) == 2 and np.linalg.norm(out[0][0].position - out[1][0].position) < SPLIT_MIN_SEP_M:
+        return [(Target(tri.position, mt.cameras, mt.pixels, tri.rms_px), depths)]
+    return out
+
+
+def _half_targets(
+    cams: Sequence[Camera],
+    cam_ids: tuple[int, ...],
+    best: Sequence[tuple[Region, Region, Triangulation]],
+    split_view: int,
+    p: PipelineParams,
+    max_rms_px: float = SPLIT_MAX_RMS_PX,
+) -> list[tuple[Target, FloatArray]]:
+    """Targets of paired halves (region in camera 0, region in camera 1, their centroids'
+    triangulation), the halves cut from `split_view`'s region(s), that pass the checks."""
     # The halves' disparity comes from the ends of their outline on the epipolar lines, as a
     # whole bloom's does (`edge_pixel`), not from their centroids: the split cuts the two views
     # at different places when a leaf or the other bloom hides a different part in each (such
     # centroids were 30-40 mm off in depth). Halves stacked across the lines (one above the
     # other in a side-by-side rig) have their own outline at both ends of each line; halves side
     # by side only at their outer end, the inner one being the split's cut.
-    d = best[1][0].centroid - best[0][0].centroid
+    views = [(ra, rb) for ra, rb, _ in best]
+    d = views[1][split_view].centroid - views[0][split_view].centroid
     _, e = epipolar_direction(cams[0], cams[1], best[0][0].centroid)
     sides: tuple[int | None, int | None] = (None, None)  # both ends
     if abs(float(e[0] * d[1] - e[1] * d[0])) <= abs(float(e @ d)):  # side by side along e
         sides = (0, 1) if float(e @ d) > 0 else (1, 0)
     out = []
     for (ra, rb, half), side in zip(best, sides, strict=True):
-        if not np.all(np.isfinite(half.position)) or half.rms_px > SPLIT_MAX_RMS_PX:
+        if not np.all(np.isfinite(half.position)) or half.rms_px > max_rms_px:
             continue
         pix = np.array([ra.centroid, rb.centroid])
         ep = edge_pixel(cams[0], cams[1], ra, rb, side=side) if p.edges else None
@@ -545,10 +582,85 @@ def _split_merged(
             _oversize(r, c, float(zi), p) for r, c, zi in zip((ra, rb), cams, z, strict=True)
         ):
             continue
-        out.append((Target(half.position, mt.cameras, pix, half.rms_px), z))
-    if len(out) == 2 and np.linalg.norm(out[0][0].position - out[1][0].position) < SPLIT_MIN_SEP_M:
-        return [(Target(tri.position, mt.cameras, mt.pixels, tri.rms_px), depths)]
+        out.append((Target(half.position, cam_ids, pix, half.rms_px), z))
     return out
+
+
+def _split_one_view(
+    segs: Sequence[Segmentation],
+    rig: Rig,
+    mt: Match,
+    depths: FloatArray,
+    p: PipelineParams,
+    unmatched: Sequence[Sequence[int]],
+    m: int | None = None,
+) -> list[tuple[Target, FloatArray]]:
+    """Targets of two blooms that one view of a stereo match merges and the other separates.
+
+    The match's region in view `m` (None: the one view whose region is too large for one bloom
+    at the match's depth, if only one is) is cut in two
+    (`split_in_two`) and its halves paired with the match's region in the other view and one
+    of that view's unmatched regions (`unmatched[c]`: region indices of camera c in no match),
+    the pairing of lowest reprojection error that keeps side-by-side halves in order.
+    """
+    if len(mt.cameras) != 2 or min(mt.regions) < 0:
+        return []
+    cams = [rig[c] for c in mt.cameras]
+    regions = [segs[c].regions[k] for c, k in zip(mt.cameras, mt.regions, strict=True)]
+    if m is None:
+        over = [_oversize(r, c, float(z), p) for r, c, z in zip(regions, cams, depths, strict=True)]
+        if over[0] == over[1]:
+            return []
+        m = 0 if over[0] else 1  # the view that merges
+    others = [segs[mt.cameras[1 - m]].regions[k] for k in unmatched[1 - m]]
+    if not others:
+        return []
+    _, e = epipolar_direction(cams[0], cams[1], regions[0].centroid)
+    best: list[tuple[Region, Region, Triangulation]] = []
+    worst = np.inf
+    # both cuts (the region's long axis, across the lines): the other view's two regions show
+    # how the blooms stand, and the pairing of lowest reprojection error picks the cut
+    for axis in (None, np.array([-e[1], e[0]])):
+        halves = split_in_two(regions[m], axis=axis)
+        if halves is None:
+            continue
+        d = halves[1].centroid - halves[0].centroid
+        order_m = float(d @ e) if abs(float(d @ e)) > abs(float(e[0] * d[1] - e[1] * d[0])) else 0.0
+        for rc in others:
+            for partners in ((regions[1 - m], rc), (rc, regions[1 - m])):
+                if _crossed(order_m, float((partners[1].centroid - partners[0].centroid) @ e)):
+                    continue
+                pairs = [
+                    (h, q) if m == 0 else (q, h) for h, q in zip(halves, partners, strict=True)
+                ]
+                tris = triangulate_many(
+                    cams, np.array([[a.centroid, b.centroid] for a, b in pairs])
+                )
+                rms = max(t.rms_px for t in tris)
+                if rms < worst:
+                    worst, best = rms, [(a, b, t) for (a, b), t in zip(pairs, tris, strict=True)]
+    if worst > SPLIT_ONE_VIEW_RMS_PX:
+        return []
+    return _half_targets(cams, mt.cameras, best, m, p, SPLIT_ONE_VIEW_RMS_PX)
+
+
+def _merged_in_one_view(
+    segs: Sequence[Segmentation],
+    rig: Rig,
+    mt: Match,
+    p: PipelineParams,
+    unmatched: Sequence[Sequence[int]],
+) -> list[tuple[Target, FloatArray]]:
+    """Both halves' targets when one view's region of a stereo match is much the larger
+    (`SPLIT_AREA_RATIO`) and its halves pair with the other view's region and an unmatched one
+    there (`_split_one_view`); else none."""
+    if len(mt.cameras) != 2 or min(mt.regions) < 0:
+        return []
+    areas = [segs[c].regions[k].area for c, k in zip(mt.cameras, mt.regions, strict=True)]
+    if max(areas) < SPLIT_AREA_RATIO * min(areas):
+        return []
+    parts = _split_one_view(segs, rig, mt, np.zeros(2), p, unmatched, int(np.argmax(areas)))
+    return parts if len(parts) == 2 else []
 
 
 def solidity(r: Region) -> float:
