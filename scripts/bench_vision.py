@@ -4,10 +4,12 @@ Scenes: directories written by `harvest scene [SCENARIO] --seed N --out DIR` (ri
 rig camera, truth.json). For every scene and matching method: recall of the units that at least
 two cameras see at least half of, precision (a target counts when it lies within 25 mm of a unit
 centre: a rose bloom, or a single litchi fruit), mean / max 3D error of the true positives [mm],
-false targets, and the median localize time.
+false targets, the median localize time, and the depth error along camera 0's axis (mean of
+its absolute value, and its signed mean: the bias, + = targets too deep).
 
 Usage:
     python scripts/bench_vision.py scenes DIR [DIR ...] [--methods epipolar,ncc,multi]
+        [--centre-behind-mm MM]
     python scripts/bench_vision.py realdata [--root tests/fixtures/tomato_plant_factory]
     python scripts/bench_vision.py timing DIR [DIR ...] [--repeat 30] [--methods epipolar]
     python scripts/bench_vision.py fruit2d DIR [DIR ...]
@@ -79,15 +81,16 @@ def bench_scenes(
             key = f"{group} [{len(rig)} cams] {m}{'' if align else ' (no align)'}"
             if level == "fruit" and crop == "litchi":
                 key += " per fruit"
-            # depth error along camera 0's axis of each found unit's nearest target [mm]
+            # depth error along camera 0's axis of each found unit's nearest target [mm] (+: deep)
             for p in pos:
                 if len(tp) == 0:
                     break
                 k = int(np.argmin(np.linalg.norm(tp - p[0], axis=1)))
                 if np.linalg.norm(tp[k] - p[0]) <= MATCH_RADIUS_M:
-                    dz = abs(float(rig[0].depth(tp[k : k + 1])[0] - rig[0].depth(p[:1])[0]))
+                    dz = float(rig[0].depth(tp[k : k + 1])[0] - rig[0].depth(p[:1])[0])
                     rows.setdefault(key, {"scenes": 0})
-                    rows[key]["dz_sum_mm"] = rows[key].get("dz_sum_mm", 0.0) + dz * 1e3
+                    rows[key]["dz_sum_mm"] = rows[key].get("dz_sum_mm", 0.0) + abs(dz) * 1e3
+                    rows[key]["dz_signed_mm"] = rows[key].get("dz_signed_mm", 0.0) + dz * 1e3
                     rows[key]["dz_n"] = rows[key].get("dz_n", 0.0) + 1
                     rows[key]["z_sum_m"] = rows[key].get("z_sum_m", 0.0) + float(
                         rig[0].depth(p[:1])[0]
@@ -107,7 +110,7 @@ def print_scene_rows(rows: dict[str, dict[str, float]]) -> None:
     """One line per (group, method)."""
     print(
         f"{'group / method':40s} scenes  recall          precision  mean_err_mm"
-        "  (seen)  max_err_mm  false  dup  ms   depth_err_mm  at_z_m"
+        "  (seen)  max_err_mm  false  dup  ms   depth_err_mm  depth_bias_mm  at_z_m"
     )
     for key, a in rows.items():
         rec = a["found_seen"] / max(1, a["seen"])
@@ -119,6 +122,7 @@ def print_scene_rows(rows: dict[str, dict[str, float]]) -> None:
             f"  {a['err_max_mm']:9.2f}  {int(a['false']):5d}"
             f"  {int(a['duplicates']):3d}  {a['ms_sum'] / a['scenes']:5.1f}"
             f"  {a.get('dz_sum_mm', 0.0) / max(1, a.get('dz_n', 0.0)):8.2f}"
+            f"  {a.get('dz_signed_mm', 0.0) / max(1, a.get('dz_n', 0.0)):+12.2f}"
             f"  {a.get('z_sum_m', 0.0) / max(1, a.get('dz_n', 0.0)):6.2f}"
         )
 
@@ -328,6 +332,12 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--no-align", action="store_true", help="centroids, no silhouette alignment")
     s.add_argument("--cameras", default=None, help="comma-separated subset of rig cameras")
     s.add_argument(
+        "--centre-behind-mm",
+        type=float,
+        default=None,
+        help="PipelineParams.centre_behind_m in mm (default: the crop's)",
+    )
+    s.add_argument(
         "--level",
         choices=("unit", "fruit"),
         default="unit",
@@ -350,7 +360,10 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.what == "scenes":
         cams = [int(c) for c in a.cameras.split(",")] if a.cameras else None
-        rows = bench_scenes(a.dirs, a.methods.split(","), not a.no_align, None, cams, a.level)
+        pp = None
+        if a.centre_behind_mm is not None:
+            pp = PipelineParams(centre_behind_m=a.centre_behind_mm * 1e-3)
+        rows = bench_scenes(a.dirs, a.methods.split(","), not a.no_align, pp, cams, a.level)
         print_scene_rows(rows)
     elif a.what == "realdata":
         bench_realdata(a.root)

@@ -20,6 +20,7 @@ from vision.match import (
     refine_match,
 )
 from vision.pipeline import (
+    CENTRE_BEHIND_M,
     MIN_AGREEMENT,
     PipelineParams,
     border_pixels,
@@ -374,9 +375,11 @@ def test_halves_of_stacked_merged_blooms_take_the_disparity_of_their_outline() -
     (With the halves' centroids: 5.4 / 4.9 mm without the leaf; with it 12.8 mm and a false
     target 52 mm off.)"""
     rig = line_rig(2, 0.1)
+    # flat drawn blooms: their outline lies at their centre's depth (no petals nearer)
+    flat = PipelineParams(centre_behind_m=0.0)
 
     def errors(leaf_in_view: int | None) -> np.ndarray:
-        loc = run_pipeline(_stacked_blooms(rig, leaf_in_view), rig, "rose")
+        loc = run_pipeline(_stacked_blooms(rig, leaf_in_view), rig, "rose", params=flat)
         pos = np.array([t.position for t in loc.targets]).reshape(-1, 3)
         return np.linalg.norm(pos[:, None] - STACKED[None], axis=2)  # (targets, blooms)
 
@@ -596,3 +599,21 @@ def test_the_assignment_keeps_the_order_along_the_epipolar_line() -> None:
     assert ORDER_BRANCHES > 0
     kept = _assign_in_order(score, dist, tol, coord, coord, ORDER_BRANCHES)
     assert sorted((i, j) for i, j, _ in kept) == [(0, 0), (1, 1)]
+
+
+def test_rose_targets_move_back_along_their_cameras_ray_by_the_crop_default() -> None:
+    """A rose target is the outline's triangulated point moved CENTRE_BEHIND_M farther from
+    its cameras (the outline is widest at the petals, nearer than the head's centre); the
+    pixels stay the ones measured."""
+    rig = line_rig(2, 0.1)
+    images = _stacked_blooms(rig, None)
+    outline = run_pipeline(images, rig, "rose", params=PipelineParams(centre_behind_m=0.0))
+    moved = run_pipeline(images, rig, "rose")
+    assert len(outline.targets) == len(moved.targets) == 2
+    origin = np.mean([c.centre for c in rig.cameras], axis=0)
+    for a, b in zip(outline.targets, moved.targets, strict=True):
+        step = np.asarray(b.position) - np.asarray(a.position)
+        ray = np.asarray(a.position) - origin
+        assert np.linalg.norm(step) == pytest.approx(CENTRE_BEHIND_M["rose"], rel=1e-9)
+        assert step @ ray / (np.linalg.norm(step) * np.linalg.norm(ray)) > 0.999999
+        assert np.array_equal(a.pixels, b.pixels)

@@ -172,6 +172,11 @@ class PipelineParams:
             their outline's ends (`edge_pixel`: both ends for halves stacked across the
             epipolar lines, the outer end for halves side by side). None: the crop's default
             (`SPLIT_MERGED`).
+        centre_behind_m: Move each target this far back along the ray from its cameras'
+            mean centre [m]: the triangulated point is that of the outline the cameras see,
+            and a bloom's outline is widest at its splayed outer petals, above the head's
+            centre and, the head facing up and towards the rig, nearer than it. None: the
+            crop's default (`CENTRE_BEHIND_M`).
     """
 
     max_reprojection_px: float = 4.0
@@ -190,6 +195,7 @@ class PipelineParams:
     max_fits: int = 1
     fit_below_solidity: float = 0.0
     split_merged: bool | None = None
+    centre_behind_m: float | None = None
 
 
 # Per crop, the defaults of PipelineParams.edges / max_size_m / max_border_frac / fit_cut
@@ -206,6 +212,15 @@ CROP_CHECKS: Mapping[str, tuple[bool, float, float, bool]] = {
 # under a fifth of that disc, as had 15 of the 374 true ones; at a tenth 5 false and 7 true
 # targets go, and every cluster keeps a target (docs/vision.md).
 MIN_SIZE_M: Mapping[str, float] = {"rose": 0.0, "litchi": 0.009}
+
+# Per crop, the default of PipelineParams.centre_behind_m. Rose: the targets of the blooms two
+# cameras see lay a median 1.7 mm nearer than the bloom centres along camera 0's axis, and
+# 0.0-0.4 mm off across it (rose_default seeds 0-15 and 16-31 alike, truth read to measure
+# only; the single blooms of `harvest experiment stereo-error`: -0.7 to -1.8 mm at 0.5-1.25 m);
+# 1.5 mm back, the mean error of those blooms went 3.91 -> 3.61 mm (0-15) and 3.77 -> 3.36 mm
+# (16-31), 3.92 -> 3.65 mm over 0-63 (docs/vision.md). Litchi: not applied (per-fruit bias
+# -1.2 to -1.9 mm against ~7 mm of per-fruit error: no gain).
+CENTRE_BEHIND_M: Mapping[str, float] = {"rose": 0.0015, "litchi": 0.0}
 
 # Per crop, the default of PipelineParams.split_merged (docs/vision.md).
 SPLIT_MERGED: Mapping[str, bool] = {"rose": True, "litchi": False}
@@ -366,6 +381,9 @@ def run_pipeline(
         or _beside_accepted(segs, mt, t, z, strong)
         or (lone is not None and _alone_at_depth(t, z, strong, lone))
     ]
+    behind = CENTRE_BEHIND_M[crop] if p.centre_behind_m is None else p.centre_behind_m
+    if behind:
+        targets = [moved_back(t, rig, behind) for t in targets]
     t3 = time.perf_counter()
     timing = {
         "segment": (t1 - t0) * 1e3,
@@ -374,6 +392,14 @@ def run_pipeline(
         "total": (t3 - t0) * 1e3,
     }
     return Localization(tuple(targets), segs, matches, timing, m)
+
+
+def moved_back(t: Target, rig: Rig, distance_m: float) -> Target:
+    """The target moved `distance_m` farther along the ray from its cameras' mean centre."""
+    origin = np.mean([rig[c].centre for c in t.cameras], axis=0)
+    ray = np.asarray(t.position) - origin
+    pos = np.asarray(t.position) + distance_m * ray / np.linalg.norm(ray)
+    return replace(t, position=pos)
 
 
 def _beside_accepted(
