@@ -9,7 +9,7 @@ Re-run this after a deliberate change to the harvest (and commit the file with t
     python scripts/update_baseline.py --from-json rose.json litchi.json [--ci-seeds 0:5]
 
 --from-json takes the episodes of `scripts/bench_episode.py --json` runs instead of running
-them again (each file: one scenario, its seeds).
+them again (each file: one scenario, its seeds). Scenarios not run keep their stored entry.
 """
 
 from __future__ import annotations
@@ -83,7 +83,8 @@ def main() -> int:
     a = p.parse_args()
     ci_seeds = _seeds(a.ci_seeds, "--ci-seeds")
     got = _from_json(a.from_json) if a.from_json else _run(a)
-    out = {}
+    # a change to one crop's harvest re-runs that crop only; the others keep their entries
+    out = json.loads(BASELINE.read_text(encoding="utf-8")) if BASELINE.exists() else {}
     for name, runs in got.items():
         lo, hi = min(runs), max(runs) + 1
         if len(runs) != hi - lo or any(s not in runs for s in ci_seeds):
@@ -98,6 +99,8 @@ def main() -> int:
             f"--ci-seeds {a.ci_seeds}",
         }
         print(f"{name}: {out[name]['harvested']}/{out[name]['total']} over seeds {lo}:{hi}")
+    for name in sorted(set(out) - set(got)):
+        print(f"{name}: kept ({out[name]['harvested']}/{out[name]['total']}, not re-run)")
     BASELINE.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
     print(f"wrote {BASELINE}")
     return 0

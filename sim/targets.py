@@ -43,7 +43,10 @@ ROSE_AIM_ABOVE_CUT_M = 0.008
 # twig held it a median 7 mm nearer than the cut point aimed at 12 mm (litchi_default seeds
 # 0-39, truth read for analysis only); at 5 mm seeds 0-79 harvest 410 -> 416 of 480, the
 # held-out seeds 80-119 207 -> 210 of 240 (docs/harvest.md).
-DEPTH_BIAS_M = {"rose": 0.01, "litchi": 0.005}
+# Rose: 10 mm when the bloom's target was its outline's point; since vision moves a rose target
+# 1.5 mm back to the head's centre (vision.pipeline.CENTRE_BEHIND_M), 8.5 mm keeps the aim:
+# seeds 0-19 harvest 151 (before the move) -> 149 of 200 at 8.5 mm and 149 at 10 mm.
+DEPTH_BIAS_M = {"rose": 0.0085, "litchi": 0.005}
 # The highest fruit in view is often not the cluster's top one, so estimated litchi cut points
 # come out 16 mm low on average (12 seeds of litchi_default); aiming 1 cm higher did not help
 # (81 vs 83 of 120 clusters over 20 seeds: more grips near the stub's top end tore out).
