@@ -14,6 +14,7 @@ from vision.match import (
     Match,
     MultiMatchParams,
     edge_pixel,
+    edge_pixel_sided,
     match_multi,
     match_ncc,
     match_rose,
@@ -617,3 +618,47 @@ def test_rose_targets_move_back_along_their_cameras_ray_by_the_crop_default() ->
         assert np.linalg.norm(step) == pytest.approx(CENTRE_BEHIND_M["rose"], rel=1e-9)
         assert step @ ray / (np.linalg.norm(step) * np.linalg.norm(ray)) > 0.999999
         assert np.array_equal(a.pixels, b.pixels)
+
+
+def _tilted_views(half_b: float, leaf_shift: float | None) -> list[np.ndarray]:
+    """A bloom 30 px half-wide in view a (centre u 360) and `half_b` in view b (centre u 270)
+    over a flat sky; with `leaf_shift`, a textured leaf over the bloom's left part whose right
+    edge stands at u 340 in a and `leaf_shift` px beyond the bloom's shift (-90 px) in b."""
+    tex = cv2.GaussianBlur(np.random.default_rng(3).normal(0, 40, (480, 200)), (0, 0), 2.0)
+    ims = []
+    for cx, half, edge in ((360, 30.0, 340.0), (270, half_b, 250.0 + (leaf_shift or 0.0))):
+        im = np.full((480, 640, 3), (230, 200, 170), np.uint8)  # sky
+        cv2.ellipse(im, (cx * 16, 240 * 16), (round(half * 16), 18 * 16), 0, 0, 360,
+                    (120, 60, 220), -1, cv2.LINE_AA, 4)  # fmt: skip
+        if leaf_shift is not None:
+            x1 = round(edge)
+            leaf = np.array([50.0, 140.0, 60.0]) + tex[200:280, 100:160, None]  # moves with it
+            im[200:280, x1 - 60 : x1] = np.clip(leaf, 0, 255).astype(np.uint8)
+        noise = np.random.default_rng(cx).normal(0, 2.0, im.shape)  # sensor noise, per view
+        ims.append(np.clip(im + noise, 0, 255).astype(np.uint8))
+    return ims
+
+
+def test_a_bloom_wider_in_one_view_keeps_both_ends_unless_an_occluder_forms_one() -> None:
+    """A tilted head is 3.5 px wider in one view than in the other: its two sides' ends disagree
+    by 3.5 px and, without the images, the farther side alone gives the disparity, 1.75 px off.
+    With the images, the flat sky beyond the nearer end does not move with it: both sides'
+    median, on the head's centre. A leaf whose edge forms the nearer end, 3 px nearer than the
+    bloom (its texture moves with that end): the farther side, the bloom's own outline."""
+    rig = line_rig(2, 0.1)
+    ims = _tilted_views(31.75, None)
+    sa, sb = segment_rose(ims[0]), segment_rose(ims[1])
+    ra, rb = sa.regions[0], sb.regions[0]
+    alone, one = edge_pixel_sided(rig[0], rig[1], ra, rb)
+    both, one_with_views = edge_pixel_sided(rig[0], rig[1], ra, rb, views=(ims[0], ims[1]))
+    assert one and not one_with_views
+    assert alone is not None and both is not None
+    assert abs(abs(alone[0] - 270) - 1.75) < 0.4
+    assert abs(both[0] - 270) < 0.4
+    # the leaf in front: 93 px of disparity against the bloom's 90
+    ims = _tilted_views(30.0, -93.0 + 90.0)
+    sa, sb = segment_rose(ims[0]), segment_rose(ims[1])
+    ra, rb = sa.regions[0], sb.regions[0]
+    kept, one_leaf = edge_pixel_sided(rig[0], rig[1], ra, rb, views=(ims[0], ims[1]))
+    assert one_leaf and kept is not None
+    assert abs(kept[0] - (ra.centroid[0] - 90.0)) < 0.4  # the leaf cut a's region: its centroid

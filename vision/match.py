@@ -786,12 +786,17 @@ def silhouette_agreement(
 
 
 def refine_match(
-    rig: Rig, segs: Sequence[Segmentation], m: Match, p: AlignParams | None = None
+    rig: Rig,
+    segs: Sequence[Segmentation],
+    m: Match,
+    p: AlignParams | None = None,
+    views: Sequence[U8Array] | None = None,
 ) -> Match:
     """Replace the pixels of a match (other than its first camera's) by silhouette alignment.
 
     Cameras whose region is unknown (-1) keep their pixel. The match's `agreement` becomes the
-    lowest silhouette correlation over its cameras.
+    lowest silhouette correlation over its cameras. `views` (the rig's images) let the ends'
+    disparity tell an occluder's end from the bloom's own (`edge_pixel_sided`).
     """
     c0, r0 = m.cameras[0], m.regions[0]
     if r0 < 0:
@@ -806,7 +811,8 @@ def refine_match(
             rb = segs[c].regions[r]
             ep, one_side = None, False
             if p is None or p.edges:
-                ep, one_side = edge_pixel_sided(rig[c0], rig[c], ra, rb)
+                pair = None if views is None else (views[c0], views[c])
+                ep, one_side = edge_pixel_sided(rig[c0], rig[c], ra, rb, views=pair)
             if ep is not None and not (p is not None and p.symmetric):
                 # the ends give the disparity (the alignment only measures the agreement there),
                 # unless one side's ends alone gave it and the whole silhouettes agree well at a
@@ -856,7 +862,21 @@ class EdgeParams:
             lines (the ends on the top and bottom of a blob are ill-defined) [px per line].
         border_px: Ends within this distance of the image border are not used [px].
         min_samples: Fewer usable ends than this on both sides: keep the aligned pixel.
-        side_gap_px: Side medians differing more than this: keep the farther side [px].
+        side_gap_px: Side medians differing more than this: keep the farther side [px] ...
+        own_gap_px: ... unless they differ by at most this and the texture just outside the
+            nearer side does not move with it (`outside_shift`): then both sides are the
+            bloom's own outline, whose width differs between the views (a tilted head seen
+            from two places), and the median over both sides is kept [px]. Needs the grey
+            images; 0 turns the test off.
+        own_margin_px: The texture moves with the bloom's outline, not the nearer end, when
+            its shift is at least the farther side's less this: what lies beyond an outline
+            is farther than the bloom, or level with it [px].
+        outside_px: The texture's band outside the ends, from / to this distance [px].
+        outside_min_ncc: Its best correlation below this, or ...
+        outside_min_std: ... its grey-level spread in a below this: no texture to follow ...
+        outside_max_foliage: ... and then an occluder's only when at least this fraction of
+            it is green: a leaf in front can be smooth, and under low light its shading drowns
+            in the sensor noise; sky and bare soil are not green.
     """
 
     blur_px: float = 0.7
@@ -865,6 +885,12 @@ class EdgeParams:
     border_px: float = 1.5
     min_samples: int = 6
     side_gap_px: float = 2.5
+    own_gap_px: float = 4.0
+    own_margin_px: float = 1.0
+    outside_px: tuple[float, float] = (3.0, 10.0)
+    outside_min_ncc: float = 0.5
+    outside_min_std: float = 1.0
+    outside_max_foliage: float = 0.8
 
 
 def _line_profile(
@@ -926,10 +952,11 @@ def edge_pixel(
     rb: Region,
     p: EdgeParams | None = None,
     side: int | None = None,
+    views: tuple[U8Array, U8Array] | None = None,
 ) -> FloatArray | None:
     """The pixel of b that corresponds to a's centroid, from the silhouette ends line by line
     (`edge_pixel_sided` without its second value)."""
-    return edge_pixel_sided(cam_a, cam_b, ra, rb, p, side)[0]
+    return edge_pixel_sided(cam_a, cam_b, ra, rb, p, side, views)[0]
 
 
 def edge_pixel_sided(
@@ -939,10 +966,12 @@ def edge_pixel_sided(
     rb: Region,
     p: EdgeParams | None = None,
     side: int | None = None,
+    views: tuple[U8Array, U8Array] | None = None,
 ) -> tuple[FloatArray | None, bool]:
     """The pixel of b that corresponds to a's centroid, from the silhouette ends line by line;
     and whether one side's ends alone gave it (the sides disagreed by more than
-    `side_gap_px`).
+    `side_gap_px`, and, with `views` (a's and b's images), the texture beyond the nearer
+    side moved with it when they disagreed by at most `own_gap_px`).
 
     Lines run along b's epipolar direction through a's centroid; the same direction is used in
     both images (cameras of a rig are near-parallel). `side` 0 / 1 uses only the ends nearer /
@@ -1009,7 +1038,100 @@ def edge_pixel_sided(
     one_side = False
     if len(near_side) >= p.min_samples and len(far_side) >= p.min_samples:
         m_lo, m_hi = _median(near_side), _median(far_side)
-        if abs(m_lo - m_hi) > p.side_gap_px:
-            shift = max(m_lo, m_hi)  # an occluder's end is nearer: smaller shift along e
-            one_side = True
+        gap = abs(m_lo - m_hi)
+        if gap > p.side_gap_px:
+            nearer = 0 if m_lo < m_hi else 1  # an occluder's end is nearer: smaller shift
+            own = False
+            if views is not None and gap <= p.own_gap_px:
+                rows = ok[nearer]
+                beyond = outside_shift(
+                    views, (bases[0][rows], bases[1][rows]), e, x[0, nearer][rows],
+                    -1.0 if nearer == 0 else 1.0, (min(m_lo, m_hi) - 4.0, max(m_lo, m_hi) + 8.0), p,
+                )  # fmt: skip
+                if beyond.shift is None:  # nothing to follow: a smooth leaf may still be one
+                    own = beyond.foliage < p.outside_max_foliage
+                else:
+                    own = beyond.shift > max(m_lo, m_hi) - p.own_margin_px
+            if not own:
+                shift = max(m_lo, m_hi)
+                one_side = True
     return np.asarray(q0 + shift * e, dtype=np.float64), one_side
+
+
+@dataclass(frozen=True)
+class OutsideTexture:
+    """What lies just beyond one side of a silhouette (`outside_shift`).
+
+    Attributes:
+        shift: The shift along the lines that best maps it from a into b [px]; None when it
+            has no texture to follow (flat, or no correlation above `outside_min_ncc`).
+        foliage: The fraction of its pixels in a that are green (a leaf's or a cane's).
+    """
+
+    shift: float | None
+    foliage: float
+
+
+def outside_shift(
+    views: tuple[U8Array, U8Array],
+    bases: tuple[FloatArray, FloatArray],
+    e: FloatArray,
+    ends_a: FloatArray,
+    outward: float,
+    shifts: tuple[float, float],
+    p: EdgeParams,
+) -> OutsideTexture:
+    """The texture of a's band just outside a side's ends, followed into b along the lines.
+
+    The lines start at `bases` (R, 2) in a and b, with direction e; `ends_a` (R,) are a's ends
+    on them and `outward` (+1 / -1) the direction along e away from the region; the shifts
+    tried span `shifts` in steps of 0.25 px. An end that an occluder forms moves with the
+    occluder's surface beyond it; the bloom's own outline does not move with what lies beyond
+    it (farther, or sky).
+    """
+    if len(ends_a) < 4:
+        return OutsideTexture(None, 0.0)
+    step = 0.25
+    # the band in increasing line coordinates u beyond the ends, sampled every `step`
+    j0, j1 = p.outside_px
+    u0 = j0 if outward > 0 else -j1
+    u = u0 + step * np.arange(round((j1 - j0) / step) + 1)
+    band_a, green = _band(views[0], bases[0], e, ends_a[:, None] + u[None])  # (R, U)
+    fin_a = np.isfinite(band_a)
+    if not fin_a.any():
+        return OutsideTexture(None, 0.0)
+    foliage = float(green[fin_a].mean())
+    if float(np.std(band_a[fin_a])) < p.outside_min_std:
+        return OutsideTexture(None, foliage)
+    d = shifts[0] + step * np.arange(round((shifts[1] - shifts[0]) / step) + 1)
+    ub = u0 + d[0] + step * np.arange(len(u) + len(d) - 1)
+    band_b = _band(views[1], bases[1], e, ends_a[:, None] + ub[None])[0]  # (R, U + D - 1)
+    fill = float(np.nanmean(band_b)) if np.isfinite(band_b).any() else 0.0
+    ncc = _masked_ncc(
+        np.nan_to_num(band_b, nan=fill).astype(np.float32),
+        np.where(fin_a, band_a, 0.0).astype(np.float32),
+        fin_a.astype(np.uint8),
+    )[0]  # (D,): one score per shift
+    k = int(np.argmax(ncc))
+    return OutsideTexture(float(d[k]) if ncc[k] >= p.outside_min_ncc else None, foliage)
+
+
+# a pixel is green (foliage) when G exceeds both R and B by this many grey levels
+_GREEN_EXCESS = 5.0
+
+
+def _band(
+    img: U8Array, bases: FloatArray, e: FloatArray, s: FloatArray
+) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    """img's grey level (bilinear; NaN outside the image) at bases[r] + s[r, k] e, (R, K), and
+    whether each sample is green (False for a grey image)."""
+    px = (bases[:, 0:1] + s * e[0]).astype(np.float32)
+    py = (bases[:, 1:2] + s * e[1]).astype(np.float32)
+    h, w = img.shape[:2]
+    inside = (px >= 0) & (py >= 0) & (px <= w - 1) & (py <= h - 1)
+    v = cv2.remap(img, px, py, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+    if v.ndim == 2:
+        return np.where(inside, v, np.nan), np.zeros(v.shape, bool)
+    b, g, r = v[..., 0], v[..., 1], v[..., 2]
+    grey = 0.114 * b + 0.587 * g + 0.299 * r  # as cv2.COLOR_BGR2GRAY
+    return np.where(inside, grey, np.nan), inside & (g - np.maximum(b, r) > _GREEN_EXCESS)

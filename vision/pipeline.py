@@ -309,7 +309,9 @@ def run_pipeline(
     t1 = time.perf_counter()
     matches = tuple(get_matcher(m)(rig, segs, images))
     if p.align:
-        matches = tuple(refine_match(rig, segs, mt, align) for mt in matches)
+        # with the ends, the images let an occluder's end be told from the bloom's own
+        views = images if p.edges else None
+        matches = tuple(refine_match(rig, segs, mt, align, views) for mt in matches)
     t2 = time.perf_counter()
     min_agreement = MIN_AGREEMENT[crop] if p.min_agreement is None else p.min_agreement
     second = NEIGHBOUR_AGREEMENT[crop] if p.neighbour_agreement is None else p.neighbour_agreement
