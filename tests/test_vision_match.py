@@ -444,11 +444,11 @@ def test_wide_blooms_stacked_across_the_lines_split_the_same_way_in_both_views(
     assert np.all(d.min(axis=1) < 0.012)  # no false target
 
 
-def _one_view_merge(dx: float) -> tuple[list[np.ndarray], Rig, np.ndarray]:
-    """A bloom 0.9 m away and one 20 cm behind it, `dx` to its right: they merge into one
-    region in the left view and stand apart in the right one (the disparities differ)."""
+def _one_view_merge(dx: float, dz: float = 0.004) -> tuple[list[np.ndarray], Rig, np.ndarray]:
+    """A bloom 0.9 m away and one 20 cm behind it, `dx` to its right and `dz` above: they merge
+    into one region in one view and stand apart in the other (the disparities differ)."""
     rig = line_rig(2, 0.1)
-    blooms = np.array([[0.0, 0.9, 0.0], [dx, 1.1, 0.004]])
+    blooms = np.array([[0.0, 0.9, 0.0], [dx, 1.1, dz]])
     images = []
     for cam in rig.cameras:
         im = np.full((cam.height, cam.width, 3), (60, 110, 70), np.uint8)
@@ -471,6 +471,23 @@ def test_two_blooms_that_one_view_merges_give_two_targets(dx: float) -> None:
     d = np.linalg.norm(pos[:, None] - blooms[None], axis=2)
     assert d.shape == (2, 2) and np.all(d.min(axis=0) < 0.008)  # measured 6.4 / 4.2, 4.4 / 1.2
     assert np.all(d.min(axis=1) < 0.008)
+
+
+@pytest.mark.parametrize(("dx", "dz", "regions"), [(0.03, 0.04, [1, 2]), (-0.05, 0.03, [2, 1])])
+def test_two_blooms_one_view_merges_with_no_match_proposed_give_two_targets(
+    dx: float, dz: float, regions: list[int]
+) -> None:
+    """The blooms stand one above the other as well: the merged region's centroid lies on
+    neither's epipolar line, so no match is proposed at all. Cut in two, its halves pair with
+    the other view's two regions, whose areas add up to its own (`_split_unmatched`)."""
+    images, rig, blooms = _one_view_merge(dx, dz)
+    segs = [segment_rose(im) for im in images]
+    assert [len(sg.regions) for sg in segs] == regions
+    assert match_rose(rig, segs, images) == []
+    pos = np.array([t.position for t in run_pipeline(images, rig, "rose").targets]).reshape(-1, 3)
+    d = np.linalg.norm(pos[:, None] - blooms[None], axis=2)
+    assert d.shape == (2, 2)  # measured 3.9 / 1.1 and 0.8 / 2.8 mm
+    assert np.all(d.min(axis=0) < 0.006) and np.all(d.min(axis=1) < 0.006)
 
 
 def test_well_agreeing_silhouettes_keep_the_aligned_pixel_when_the_ends_disagree() -> None:

@@ -6,6 +6,7 @@ target is one bloom; a litchi target is one fruit (the episode groups fruit into
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -19,6 +20,7 @@ from vision.errors import VisionError
 from vision.match import (
     AlignParams,
     Match,
+    align_pixel,
     edge_pixel,
     epipolar_direction,
     get_matcher,
@@ -233,6 +235,9 @@ SPLIT_MIN_SEP_M = 0.035
 SPLIT_MAX_RMS_PX = 1.5
 SPLIT_ONE_VIEW_RMS_PX = 2.5
 SPLIT_AREA_RATIO = 2.0
+# A region that one view merges and the other shows as two: its area over the two's sum (the
+# blooms hide a little of each other where they overlap) (docs/vision.md).
+UNMATCHED_AREA_SUM = (0.6, 1.15)
 # Halves whose centroids lie fewer pixels apart along the epipolar lines have no clear order.
 SPLIT_ORDER_PX = 3.0
 
@@ -335,8 +340,9 @@ def run_pipeline(
         [k for k in range(len(sg.regions)) if k not in used[c]] for c, sg in enumerate(segs)
     ]
     # (target, match, depth in each matched camera, agreement below min_agreement)
-    found: list[tuple[Target, Match, FloatArray, bool]] = []
-    halves: list[tuple[Target, Match, FloatArray, bool]] = []  # of merged blooms (split_merged)
+    found: list[tuple[Target, Match | None, FloatArray, bool]] = []
+    # of merged blooms (split_merged); no match for those that no match proposed
+    halves: list[tuple[Target, Match | None, FloatArray, bool]] = []
     for mt, tri in zip(kept, tris, strict=True):
         assert tri is not None
         cams = [rig[c] for c in mt.cameras]
@@ -366,6 +372,12 @@ def run_pipeline(
                 pix = np.vstack([c.project(pos[None])[0] for c in cams])
         target = Target(pos, mt.cameras, pix, tri.rms_px)
         found.append((target, mt, depths, p.align and mt.agreement < min_agreement))
+    if split_merged:
+        weak = [mt for mt in matches if p.align and mt.agreement < low]
+        halves += [
+            (t, None, z, False)
+            for t, z in _split_unmatched(segs, rig, p, unmatched, weak, min_agreement)
+        ]
     # A half of a merged region that lies on a bloom matched on its own is that bloom again.
     whole = [np.asarray(t.position) for t, *_ in found]
     found += [
@@ -380,7 +392,7 @@ def run_pipeline(
         t
         for t, mt, z, weak in found
         if not weak
-        or _beside_accepted(segs, mt, t, z, strong)
+        or (mt is not None and _beside_accepted(segs, mt, t, z, strong))
         or (lone is not None and _alone_at_depth(t, z, strong, lone))
     ]
     behind = CENTRE_BEHIND_M[crop] if p.centre_behind_m is None else p.centre_behind_m
@@ -643,33 +655,141 @@ def _split_one_view(
     others = [segs[mt.cameras[1 - m]].regions[k] for k in unmatched[1 - m]]
     if not others:
         return []
-    _, e = epipolar_direction(cams[0], cams[1], regions[0].centroid)
+    partners = [pq for rc in others for pq in ((regions[1 - m], rc), (rc, regions[1 - m]))]
+    worst, best = _pair_halves(cams, regions[m], m, regions[0].centroid, partners)
+    if worst > SPLIT_ONE_VIEW_RMS_PX:
+        return []
+    return _half_targets(cams, mt.cameras, best, m, p, SPLIT_ONE_VIEW_RMS_PX)
+
+
+def _pair_halves(
+    cams: Sequence[Camera],
+    region: Region,
+    m: int,
+    uv0: FloatArray,
+    partners: Sequence[tuple[Region, Region]],
+) -> tuple[float, list[tuple[Region, Region, Triangulation]]]:
+    """The lowest reprojection error, and its pairing, of view m's region cut in two (the long
+    axis, and across the lines through camera 0's pixel uv0) with a pair of the other view's
+    regions (`partners`, in order), that keeps side-by-side halves in order."""
+    _, e = epipolar_direction(cams[0], cams[1], uv0)
     best: list[tuple[Region, Region, Triangulation]] = []
     worst = np.inf
-    # both cuts (the region's long axis, across the lines): the other view's two regions show
-    # how the blooms stand, and the pairing of lowest reprojection error picks the cut
+    # both cuts: the other view's two regions show how the blooms stand, and the pairing of
+    # lowest reprojection error picks the cut
     for axis in (None, np.array([-e[1], e[0]])):
-        halves = split_in_two(regions[m], axis=axis)
+        halves = split_in_two(region, axis=axis)
         if halves is None:
             continue
         d = halves[1].centroid - halves[0].centroid
         order_m = float(d @ e) if abs(float(d @ e)) > abs(float(e[0] * d[1] - e[1] * d[0])) else 0.0
-        for rc in others:
-            for partners in ((regions[1 - m], rc), (rc, regions[1 - m])):
-                if _crossed(order_m, float((partners[1].centroid - partners[0].centroid) @ e)):
-                    continue
-                pairs = [
-                    (h, q) if m == 0 else (q, h) for h, q in zip(halves, partners, strict=True)
-                ]
-                tris = triangulate_many(
-                    cams, np.array([[a.centroid, b.centroid] for a, b in pairs])
-                )
-                rms = max(t.rms_px for t in tris)
-                if rms < worst:
-                    worst, best = rms, [(a, b, t) for (a, b), t in zip(pairs, tris, strict=True)]
+        for two in partners:
+            if _crossed(order_m, float((two[1].centroid - two[0].centroid) @ e)):
+                continue
+            pairs = [(h, q) if m == 0 else (q, h) for h, q in zip(halves, two, strict=True)]
+            tris = triangulate_many(cams, np.array([[a.centroid, b.centroid] for a, b in pairs]))
+            rms = max(t.rms_px for t in tris)
+            if rms < worst:
+                worst, best = rms, [(a, b, t) for (a, b), t in zip(pairs, tris, strict=True)]
+    return worst, best
+
+
+def _split_unmatched(
+    segs: Sequence[Segmentation],
+    rig: Rig,
+    p: PipelineParams,
+    unmatched: Sequence[Sequence[int]],
+    dropped: Sequence[Match] = (),
+    min_agreement: float = 0.0,
+) -> list[tuple[Target, FloatArray]]:
+    """Targets of two blooms that one view merges into a region in no match, while the other
+    view shows them apart as two regions in no match (the merged region's centroid, between
+    the blooms, lies on neither's epipolar line, so no match was proposed); or that one view
+    merges into the region of a match `dropped` for poor silhouette agreement (a merged region
+    against one bloom), the other bloom's region in the other view in no match.
+
+    A region is cut in two (`_pair_halves`) when two regions of the other view lie within its
+    reach across the epipolar lines and their areas add up to its own (`UNMATCHED_AREA_SUM`:
+    the blooms may hide a little of each other); none of the three may touch the image border.
+    The pairing of lowest reprojection error, at most `SPLIT_ONE_VIEW_RMS_PX`, each half's
+    silhouette agreeing with its partner's at least `min_agreement` (as a match's must), gives
+    the halves' targets; each region takes part in one split at most.
+    """
+    if len(rig) != 2:
+        return []
+    cams = list(rig.cameras)
+
+    def inside(c: int, r: Region) -> bool:  # no area sum holds for a region the border cuts
+        return border_pixels(r, cams[c].width, cams[c].height) == 0
+
+    free = [[r for k in unmatched[c] if inside(c, r := segs[c].regions[k])] for c in (0, 1)]
+    splits: list[tuple[float, int, Region, list[tuple[Region, Region, Triangulation]]]] = []
+    for m in (0, 1):
+        for r in free[m]:
+            splits += _split_merge(cams, r, m, None, free[1 - m], min_agreement)
+    for mt in dropped:
+        if len(mt.cameras) != 2 or min(mt.regions) < 0:
+            continue
+        regions = [segs[c].regions[k] for c, k in zip(mt.cameras, mt.regions, strict=True)]
+        if not all(inside(c, r) for c, r in zip(mt.cameras, regions, strict=True)):
+            continue
+        m = int(np.argmax([r.area for r in regions]))
+        splits += _split_merge(cams, regions[m], m, regions[1 - m], free[1 - m], min_agreement)
+    # each region in one split at most: the best-fitting first
+    out: list[tuple[Target, FloatArray]] = []
+    taken: set[int] = set()
+    for _, m, r, best in sorted(splits, key=lambda x: x[0]):
+        ids = {id(r)} | {id(a if m == 1 else b) for a, b, _ in best}
+        if ids & taken:
+            continue
+        taken |= ids
+        out += _half_targets(cams, (0, 1), best, m, p, SPLIT_ONE_VIEW_RMS_PX)
+    return out
+
+
+def _split_merge(
+    cams: Sequence[Camera],
+    r: Region,
+    m: int,
+    fixed: Region | None,
+    others: Sequence[Region],
+    min_agreement: float,
+) -> list[tuple[float, int, Region, list[tuple[Region, Region, Triangulation]]]]:
+    """View m's region r cut in two and paired with two of the other view's regions (`fixed`
+    and one of `others`, or two of `others`) whose areas add up to its own: [(reprojection
+    error, m, r, the pairing)] when that error is at most `SPLIT_ONE_VIEW_RMS_PX` and every
+    pair's silhouettes agree at least `min_agreement`, else []."""
+    lo, hi = UNMATCHED_AREA_SUM
+    reach = np.sqrt(r.area / np.pi)
+    near = [
+        q
+        for q in others
+        if q.area < r.area and _across_lines(cams, m, r.centroid, q.centroid) <= reach
+    ]
+    if fixed is None:
+        two = list(itertools.permutations(near, 2))
+    else:
+        two = [pq for q in near for pq in ((fixed, q), (q, fixed))]
+    partners = [(a, b) for a, b in two if lo <= r.area / (a.area + b.area) <= hi]
+    if not partners:
+        return []
+    uv0 = r.centroid if m == 0 else partners[0][0].centroid
+    worst, best = _pair_halves(cams, r, m, uv0, partners)
     if worst > SPLIT_ONE_VIEW_RMS_PX:
         return []
-    return _half_targets(cams, mt.cameras, best, m, p, SPLIT_ONE_VIEW_RMS_PX)
+    # a wrong pairing of halves and whole blooms shows in their shapes (measured: kept pairs
+    # 0.89-0.99, the pairings 30-840 mm off 0.67-0.79 at their worst half)
+    if any(align_pixel(cams[0], cams[1], a, b)[1] < min_agreement for a, b, _ in best):
+        return []
+    return [(worst, m, r, best)]
+
+
+def _across_lines(cams: Sequence[Camera], m: int, uv_m: FloatArray, uv_o: FloatArray) -> float:
+    """The distance [px] of the other view's pixel uv_o from the epipolar line of view m's
+    pixel uv_m."""
+    p0, e = epipolar_direction(cams[m], cams[1 - m], uv_m)
+    d = uv_o - p0
+    return abs(float(e[0] * d[1] - e[1] * d[0]))
 
 
 def _merged_in_one_view(
