@@ -9,7 +9,7 @@ its absolute value, and its signed mean: the bias, + = targets too deep).
 
 Usage:
     python scripts/bench_vision.py scenes DIR [DIR ...] [--methods epipolar,ncc,multi]
-        [--centre-behind-mm MM]
+        [--centre-behind-mm MM] [--param FIELD=VALUE ...]
     python scripts/bench_vision.py realdata [--root tests/fixtures/tomato_plant_factory]
     python scripts/bench_vision.py timing DIR [DIR ...] [--repeat 30] [--methods epipolar]
     python scripts/bench_vision.py fruit2d DIR [DIR ...]
@@ -322,6 +322,30 @@ def bench_timing(
             )
 
 
+def _params(items: list[str]) -> dict[str, object]:
+    """PipelineParams fields from FIELD=VALUE strings; a bad one exits with status 2."""
+    names = {f.name for f in dataclasses.fields(PipelineParams)}
+    out: dict[str, object] = {}
+    for item in items:
+        key, _, text = item.partition("=")
+        if key not in names or not text:
+            msg = f"--param {item!r}: not FIELD=VALUE of PipelineParams"
+            print(f"bench_vision: {msg}", file=sys.stderr)
+            sys.exit(2)
+        low = text.lower()
+        if low in ("true", "false"):
+            out[key] = low == "true"
+        elif low == "none":
+            out[key] = None
+        else:
+            try:
+                out[key] = int(text) if text.lstrip("-").isdigit() else float(text)
+            except ValueError:
+                print(f"bench_vision: --param {item!r}: not a number", file=sys.stderr)
+                sys.exit(2)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -331,6 +355,13 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--methods", default="epipolar,ncc,multi")
     s.add_argument("--no-align", action="store_true", help="centroids, no silhouette alignment")
     s.add_argument("--cameras", default=None, help="comma-separated subset of rig cameras")
+    s.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="a PipelineParams field (number, true/false or none), repeatable",
+    )
     s.add_argument(
         "--centre-behind-mm",
         type=float,
@@ -360,9 +391,10 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.what == "scenes":
         cams = [int(c) for c in a.cameras.split(",")] if a.cameras else None
-        pp = None
+        fields = _params(a.param)
         if a.centre_behind_mm is not None:
-            pp = PipelineParams(centre_behind_m=a.centre_behind_mm * 1e-3)
+            fields["centre_behind_m"] = a.centre_behind_mm * 1e-3
+        pp = PipelineParams(**fields) if fields else None
         rows = bench_scenes(a.dirs, a.methods.split(","), not a.no_align, pp, cams, a.level)
         print_scene_rows(rows)
     elif a.what == "realdata":

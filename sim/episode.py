@@ -114,14 +114,19 @@ PAD_FACE_M = 0.001
 STEM_RADIUS_M = 0.0025
 # The harvester's vision settings, per crop: the localisation pipeline's rose defaults drop
 # blooms whose silhouette the image border or a merge cuts and take depth from the silhouette
-# ends, its litchi defaults drop fruit fragments too small for a fruit (the best localisation
+# ends, its defaults drop fragments too small for a bloom or a fruit (the best localisation
 # answer: fewer false targets, docs/vision.md), but the clipper tolerates 10-20 mm and a wasted
 # attempt costs only time, so the harvest keeps every match. Measured: rose_default seeds 0-19
 # with the target memory, these settings 146/200, the defaults 133 (135/200 with session 8's
-# code); litchi_default seeds 0-119 with the fragments 626/720, without them 623/720.
+# code); litchi_default seeds 0-119 with the fragments 626/720, without them 623/720; rose
+# seeds 0-19 with the 18 mm fragment floor 148/200, without it 149/200.
 HARVEST_VISION: Mapping[str, PipelineParams] = {
     "rose": PipelineParams(
-        edges=False, max_size_m=float("inf"), max_border_frac=float("inf"), fit_cut=False
+        edges=False,
+        max_size_m=float("inf"),
+        max_border_frac=float("inf"),
+        fit_cut=False,
+        min_size_m=0.0,
     ),
     "litchi": PipelineParams(min_size_m=0.0),
 }

@@ -542,6 +542,32 @@ def test_a_litchi_fragment_too_small_for_a_fruit_gives_no_target() -> None:
     assert any(np.linalg.norm(t - crumb) < 0.005 for t in targets(0.0))  # matched, when allowed
 
 
+def test_a_rose_fragment_seen_through_a_gap_gives_no_target() -> None:
+    """A pink patch 16 mm across at 0.8 m (a bloom glimpsed between leaves: its outline is the
+    leaves'; the square root of its area 14 mm) is no rose target by default (`MIN_SIZE_M`,
+    18 mm), while a whole bloom beside it (60 mm across) is; allowed, the patch is matched."""
+    rig = line_rig(2, 0.1)
+    bloom, patch = np.array([-0.06, 0.8, 0.0]), np.array([0.07, 0.8, 0.03])
+    images = []
+    for cam in rig.cameras:
+        im = np.full((cam.height, cam.width, 3), (60, 110, 70), np.uint8)
+        for c, r_m in ((bloom, 0.03), (patch, 0.008)):
+            uv = cam.project(c[None])[0] * 16
+            r = cam.K[0, 0] * r_m / cam.depth(c[None])[0] * 16
+            cv2.circle(
+                im, (round(uv[0]), round(uv[1])), round(r), (120, 60, 220), -1, cv2.LINE_AA, 4
+            )
+        images.append(im)
+
+    def targets(min_size_m: float | None) -> list[np.ndarray]:
+        params = PipelineParams(min_size_m=min_size_m)
+        return [t.position for t in run_pipeline(images, rig, "rose", params=params).targets]
+
+    kept = targets(None)
+    assert len(kept) == 1 and np.linalg.norm(kept[0] - bloom) < 0.006
+    assert any(np.linalg.norm(t - patch) < 0.006 for t in targets(0.0))
+
+
 def test_litchi_takes_its_own_silhouette_agreement() -> None:
     from vision.pipeline import MIN_AGREEMENT, PipelineParams, run_pipeline
 

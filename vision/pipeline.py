@@ -212,8 +212,12 @@ CROP_CHECKS: Mapping[str, tuple[bool, float, float, bool]] = {
 # Per crop, the default of PipelineParams.min_size_m. Litchi: 9 mm, a tenth of a 16 mm fruit's
 # disc (sqrt(0.1 pi) r). On litchi_default seeds 0-23, 7 of the 14 false targets had a region
 # under a fifth of that disc, as had 15 of the 374 true ones; at a tenth 5 false and 7 true
-# targets go, and every cluster keeps a target (docs/vision.md).
-MIN_SIZE_M: Mapping[str, float] = {"rose": 0.0, "litchi": 0.009}
+# targets go, and every cluster keeps a target (docs/vision.md). Rose: 18 mm, a ninth of a
+# 30 mm bloom's disc: a smaller fragment is a bloom seen through a gap in the leaves, whose
+# outline's ends are the occluders' (the false targets so made lay ~50 mm too near). On
+# rose_default 0-63 false targets 16 -> 11, on fresh seeds 64-95 16 -> 12, rose_dense 5 -> 1,
+# no seen bloom lost on any set (a seen bloom shows at least half of itself) (docs/vision.md).
+MIN_SIZE_M: Mapping[str, float] = {"rose": 0.018, "litchi": 0.009}
 
 # Per crop, the default of PipelineParams.centre_behind_m. Rose: the targets of the blooms two
 # cameras see lay a median 1.7 mm nearer than the bloom centres along camera 0's axis, and
