@@ -517,55 +517,43 @@ def test_well_agreeing_silhouettes_keep_the_aligned_pixel_when_the_ends_disagree
         assert (np.linalg.norm(got - ends) > 3.5) == keeps_aligned
 
 
-def test_a_litchi_fragment_too_small_for_a_fruit_gives_no_target() -> None:
-    """A red crumb 8 mm across (a fruit's sliver between leaves) matched in both views is no
-    fruit target by default (`MIN_SIZE_M`), while the 32 mm fruit beside it is."""
+# (crop, whole unit's radius, fragment's radius, colour, background)
+FRAGMENTS = [
+    ("litchi", 0.016, 0.004, (40, 40, 200), (50, 120, 60)),
+    ("rose", 0.03, 0.008, (120, 60, 220), (60, 110, 70)),
+]
+
+
+@pytest.mark.parametrize(("crop", "whole_r", "part_r", "colour", "ground"), FRAGMENTS)
+def test_a_fragment_too_small_for_its_crop_gives_no_target(
+    crop: str,
+    whole_r: float,
+    part_r: float,
+    colour: tuple[int, int, int],
+    ground: tuple[int, int, int],
+) -> None:
+    """A fragment matched in both views (a fruit's sliver or a bloom glimpsed between leaves,
+    whose outline is the leaves') is no target by default (`MIN_SIZE_M`: litchi 9 mm, rose
+    18 mm, the square root of the area at its depth; here 7 and 14 mm), while the whole fruit
+    or bloom beside it is; allowed, the fragment is matched."""
     rig = line_rig(2, 0.1)
-    fruit, crumb = np.array([-0.05, 0.8, 0.0]), np.array([0.06, 0.8, 0.03])
+    whole, part = np.array([-0.06, 0.8, 0.0]), np.array([0.07, 0.8, 0.03])
     images = []
     for cam in rig.cameras:
-        im = np.full((cam.height, cam.width, 3), (50, 120, 60), np.uint8)
-        for c, r_m in ((fruit, 0.016), (crumb, 0.004)):
+        im = np.full((cam.height, cam.width, 3), ground, np.uint8)
+        for c, r_m in ((whole, whole_r), (part, part_r)):
             uv = cam.project(c[None])[0] * 16
             r = cam.K[0, 0] * r_m / cam.depth(c[None])[0] * 16
-            cv2.circle(
-                im, (round(uv[0]), round(uv[1])), round(r), (40, 40, 200), -1, cv2.LINE_AA, 4
-            )
+            cv2.circle(im, (round(uv[0]), round(uv[1])), round(r), colour, -1, cv2.LINE_AA, 4)
         images.append(im)
 
     def targets(min_size_m: float | None) -> list[np.ndarray]:
         params = PipelineParams(min_size_m=min_size_m)
-        return [t.position for t in run_pipeline(images, rig, "litchi", params=params).targets]
+        return [t.position for t in run_pipeline(images, rig, crop, params=params).targets]
 
     kept = targets(None)
-    assert len(kept) == 1 and np.linalg.norm(kept[0] - fruit) < 0.005
-    assert any(np.linalg.norm(t - crumb) < 0.005 for t in targets(0.0))  # matched, when allowed
-
-
-def test_a_rose_fragment_seen_through_a_gap_gives_no_target() -> None:
-    """A pink patch 16 mm across at 0.8 m (a bloom glimpsed between leaves: its outline is the
-    leaves'; the square root of its area 14 mm) is no rose target by default (`MIN_SIZE_M`,
-    18 mm), while a whole bloom beside it (60 mm across) is; allowed, the patch is matched."""
-    rig = line_rig(2, 0.1)
-    bloom, patch = np.array([-0.06, 0.8, 0.0]), np.array([0.07, 0.8, 0.03])
-    images = []
-    for cam in rig.cameras:
-        im = np.full((cam.height, cam.width, 3), (60, 110, 70), np.uint8)
-        for c, r_m in ((bloom, 0.03), (patch, 0.008)):
-            uv = cam.project(c[None])[0] * 16
-            r = cam.K[0, 0] * r_m / cam.depth(c[None])[0] * 16
-            cv2.circle(
-                im, (round(uv[0]), round(uv[1])), round(r), (120, 60, 220), -1, cv2.LINE_AA, 4
-            )
-        images.append(im)
-
-    def targets(min_size_m: float | None) -> list[np.ndarray]:
-        params = PipelineParams(min_size_m=min_size_m)
-        return [t.position for t in run_pipeline(images, rig, "rose", params=params).targets]
-
-    kept = targets(None)
-    assert len(kept) == 1 and np.linalg.norm(kept[0] - bloom) < 0.006
-    assert any(np.linalg.norm(t - patch) < 0.006 for t in targets(0.0))
+    assert len(kept) == 1 and np.linalg.norm(kept[0] - whole) < 0.006
+    assert any(np.linalg.norm(t - part) < 0.006 for t in targets(0.0))  # matched, when allowed
 
 
 def test_litchi_takes_its_own_silhouette_agreement() -> None:
