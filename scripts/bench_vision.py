@@ -9,7 +9,7 @@ its absolute value, and its signed mean: the bias, + = targets too deep).
 
 Usage:
     python scripts/bench_vision.py scenes DIR [DIR ...] [--methods epipolar,ncc,multi]
-        [--centre-behind-mm MM] [--param FIELD=VALUE ...]
+        [--param FIELD=VALUE ...]
     python scripts/bench_vision.py realdata [--root tests/fixtures/tomato_plant_factory]
     python scripts/bench_vision.py timing DIR [DIR ...] [--repeat 30] [--methods epipolar]
     python scripts/bench_vision.py fruit2d DIR [DIR ...]
@@ -363,12 +363,6 @@ def main(argv: list[str] | None = None) -> int:
         help="a PipelineParams field (number, true/false or none), repeatable",
     )
     s.add_argument(
-        "--centre-behind-mm",
-        type=float,
-        default=None,
-        help="PipelineParams.centre_behind_m in mm (default: the crop's)",
-    )
-    s.add_argument(
         "--level",
         choices=("unit", "fruit"),
         default="unit",
@@ -392,8 +386,6 @@ def main(argv: list[str] | None = None) -> int:
     if a.what == "scenes":
         cams = [int(c) for c in a.cameras.split(",")] if a.cameras else None
         fields = _params(a.param)
-        if a.centre_behind_mm is not None:
-            fields["centre_behind_m"] = a.centre_behind_mm * 1e-3
         pp = PipelineParams(**fields) if fields else None
         rows = bench_scenes(a.dirs, a.methods.split(","), not a.no_align, pp, cams, a.level)
         print_scene_rows(rows)

@@ -1129,9 +1129,9 @@ def _band(
     py = (bases[:, 1:2] + s * e[1]).astype(np.float32)
     h, w = img.shape[:2]
     inside = (px >= 0) & (py >= 0) & (px <= w - 1) & (py <= h - 1)
-    v = cv2.remap(img, px, py, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+    v = cv2.remap(img, px, py, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
     if v.ndim == 2:
         return np.where(inside, v, np.nan), np.zeros(v.shape, bool)
+    grey = cv2.cvtColor(v, cv2.COLOR_BGR2GRAY)
     b, g, r = v[..., 0], v[..., 1], v[..., 2]
-    grey = 0.114 * b + 0.587 * g + 0.299 * r  # as cv2.COLOR_BGR2GRAY
     return np.where(inside, grey, np.nan), inside & (g - np.maximum(b, r) > _GREEN_EXCESS)

@@ -325,6 +325,7 @@ def run_pipeline(
     min_agreement = MIN_AGREEMENT[crop] if p.min_agreement is None else p.min_agreement
     second = NEIGHBOUR_AGREEMENT[crop] if p.neighbour_agreement is None else p.neighbour_agreement
     low = min_agreement if second is None else min(second, min_agreement)
+    dropped = [mt for mt in matches if p.align and mt.agreement < low]
     kept = [mt for mt in matches if not (p.align and mt.agreement < low)]
     # triangulate the matches of each camera set at once (vectorised over the matches)
     groups: dict[tuple[int, ...], list[int]] = {}
@@ -377,10 +378,9 @@ def run_pipeline(
         target = Target(pos, mt.cameras, pix, tri.rms_px)
         found.append((target, mt, depths, p.align and mt.agreement < min_agreement))
     if split_merged:
-        weak = [mt for mt in matches if p.align and mt.agreement < low]
         halves += [
             (t, None, z, False)
-            for t, z in _split_unmatched(segs, rig, p, unmatched, weak, min_agreement)
+            for t, z in _split_unmatched(segs, rig, p, unmatched, dropped, min_agreement)
         ]
     # A half of a merged region that lies on a bloom matched on its own is that bloom again.
     whole = [np.asarray(t.position) for t, *_ in found]
@@ -530,6 +530,32 @@ def _crossed(order_a: float, order_b: float) -> bool:
     return order_a * order_b < 0 and min(abs(order_a), abs(order_b)) > SPLIT_ORDER_PX
 
 
+def _across(e: FloatArray, d: FloatArray) -> float:
+    """The component of d across the unit direction e (2-D cross product)."""
+    return float(e[0] * d[1] - e[1] * d[0])
+
+
+def _order_along(d: FloatArray, e: FloatArray) -> float:
+    """Two halves' offset d along the lines e, when they stand more along than across them
+    (side by side); else 0, no order to keep."""
+    along = float(d @ e)
+    return along if abs(along) > abs(_across(e, d)) else 0.0
+
+
+def _match_regions(segs: Sequence[Segmentation], mt: Match) -> list[Region] | None:
+    """The two regions of a stereo match, or None (more cameras, or a camera without one)."""
+    if len(mt.cameras) != 2 or min(mt.regions) < 0:
+        return None
+    return [segs[c].regions[k] for c, k in zip(mt.cameras, mt.regions, strict=True)]
+
+
+def _oversized(
+    regions: Sequence[Region], cams: Sequence[Camera], depths: FloatArray, p: PipelineParams
+) -> list[bool]:
+    """Per view, whether its region is too large for one bloom at its depth (`_oversize`)."""
+    return [_oversize(r, c, float(z), p) for r, c, z in zip(regions, cams, depths, strict=True)]
+
+
 def _split_merged(
     segs: Sequence[Segmentation],
     rig: Rig,
@@ -550,7 +576,7 @@ def _split_merged(
         return []
     cams = [rig[c] for c in mt.cameras]
     regions = [segs[c].regions[k] for c, k in zip(mt.cameras, mt.regions, strict=True)]
-    over = [_oversize(r, c, float(z), p) for r, c, z in zip(regions, cams, depths, strict=True)]
+    over = _oversized(regions, cams, depths, p)
     if not (all(over) if all_views else any(over)):
         return []
     # The cut along each region's long axis first; when its halves do not correspond (the
@@ -572,8 +598,7 @@ def _split_merged(
         # halves side by side along the lines keep their order in both views (the ordering
         # constraint): crossed, two halves on the same rows pair with no reprojection error
         # at a depth where no bloom is
-        da = a[1].centroid - a[0].centroid
-        order_a = float(da @ e) if abs(float(da @ e)) > abs(float(da @ across)) else 0.0
+        order_a = _order_along(a[1].centroid - a[0].centroid, e)
         pairings = [
             two
             for two in (pairs[:2], pairs[2:])
@@ -610,7 +635,7 @@ def _half_targets(
     d = views[1][split_view].centroid - views[0][split_view].centroid
     _, e = epipolar_direction(cams[0], cams[1], best[0][0].centroid)
     sides: tuple[int | None, int | None] = (None, None)  # both ends
-    if abs(float(e[0] * d[1] - e[1] * d[0])) <= abs(float(e @ d)):  # side by side along e
+    if abs(_across(e, d)) <= abs(float(e @ d)):  # side by side along e
         sides = (0, 1) if float(e @ d) > 0 else (1, 0)
     out = []
     for (ra, rb, half), side in zip(best, sides, strict=True):
@@ -647,12 +672,12 @@ def _split_one_view(
     of that view's unmatched regions (`unmatched[c]`: region indices of camera c in no match),
     the pairing of lowest reprojection error that keeps side-by-side halves in order.
     """
-    if len(mt.cameras) != 2 or min(mt.regions) < 0:
+    regions = _match_regions(segs, mt)
+    if regions is None:
         return []
     cams = [rig[c] for c in mt.cameras]
-    regions = [segs[c].regions[k] for c, k in zip(mt.cameras, mt.regions, strict=True)]
     if m is None:
-        over = [_oversize(r, c, float(z), p) for r, c, z in zip(regions, cams, depths, strict=True)]
+        over = _oversized(regions, cams, depths, p)
         if over[0] == over[1]:
             return []
         m = 0 if over[0] else 1  # the view that merges
@@ -685,8 +710,7 @@ def _pair_halves(
         halves = split_in_two(region, axis=axis)
         if halves is None:
             continue
-        d = halves[1].centroid - halves[0].centroid
-        order_m = float(d @ e) if abs(float(d @ e)) > abs(float(e[0] * d[1] - e[1] * d[0])) else 0.0
+        order_m = _order_along(halves[1].centroid - halves[0].centroid, e)
         for two in partners:
             if _crossed(order_m, float((two[1].centroid - two[0].centroid) @ e)):
                 continue
@@ -732,10 +756,10 @@ def _split_unmatched(
         for r in free[m]:
             splits += _split_merge(cams, r, m, None, free[1 - m], min_agreement)
     for mt in dropped:
-        if len(mt.cameras) != 2 or min(mt.regions) < 0:
-            continue
-        regions = [segs[c].regions[k] for c, k in zip(mt.cameras, mt.regions, strict=True)]
-        if not all(inside(c, r) for c, r in zip(mt.cameras, regions, strict=True)):
+        regions = _match_regions(segs, mt)
+        if regions is None or not all(
+            inside(c, r) for c, r in zip(mt.cameras, regions, strict=True)
+        ):
             continue
         m = int(np.argmax([r.area for r in regions]))
         splits += _split_merge(cams, regions[m], m, regions[1 - m], free[1 - m], min_agreement)
@@ -792,8 +816,7 @@ def _across_lines(cams: Sequence[Camera], m: int, uv_m: FloatArray, uv_o: FloatA
     """The distance [px] of the other view's pixel uv_o from the epipolar line of view m's
     pixel uv_m."""
     p0, e = epipolar_direction(cams[m], cams[1 - m], uv_m)
-    d = uv_o - p0
-    return abs(float(e[0] * d[1] - e[1] * d[0]))
+    return abs(_across(e, uv_o - p0))
 
 
 def _merged_in_one_view(
@@ -806,9 +829,10 @@ def _merged_in_one_view(
     """Both halves' targets when one view's region of a stereo match is much the larger
     (`SPLIT_AREA_RATIO`) and its halves pair with the other view's region and an unmatched one
     there (`_split_one_view`); else none."""
-    if len(mt.cameras) != 2 or min(mt.regions) < 0:
+    regions = _match_regions(segs, mt)
+    if regions is None:
         return []
-    areas = [segs[c].regions[k].area for c, k in zip(mt.cameras, mt.regions, strict=True)]
+    areas = [r.area for r in regions]
     if max(areas) < SPLIT_AREA_RATIO * min(areas):
         return []
     parts = _split_one_view(segs, rig, mt, np.zeros(2), p, unmatched, int(np.argmax(areas)))
