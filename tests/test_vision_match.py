@@ -14,11 +14,12 @@ from vision.match import (
     Match,
     MultiMatchParams,
     edge_pixel,
-    edge_pixel_sided,
+    epipolar_direction,
     match_multi,
     match_ncc,
     match_rose,
     refine_match,
+    silhouette_ends,
 )
 from vision.pipeline import (
     CENTRE_BEHIND_M,
@@ -29,7 +30,7 @@ from vision.pipeline import (
     plausible_match,
     run_pipeline,
 )
-from vision.segment import Region, Segmentation, segment_rose, split_in_two
+from vision.segment import Region, Segmentation, cut_region, segment_rose, split_in_two
 from vision.synthetic import Scene, Sphere, hsv_to_bgr, line_rig, make_scene, render_rig
 
 
@@ -408,6 +409,65 @@ def test_a_region_splits_across_a_given_axis() -> None:
     assert all(abs(float(p.centroid[0]) - 170) < 1 for p in parts)
 
 
+def test_a_region_is_cut_along_a_line() -> None:
+    yy, xx = np.mgrid[0:40, 0:30]
+    mask = (xx - 15) ** 2 + (yy - 20) ** 2 <= 14**2
+    disc = Region(np.zeros(2), (100, 200, 130, 240), int(mask.sum()), mask, 14.0)
+    parts = cut_region(disc, np.array([115.0, 225.0]), np.array([0.0, 1.0]))  # the row v 225
+    assert parts is not None
+    above, below = parts
+    assert above.area + below.area == disc.area
+    assert above.bbox[3] == 225 and below.bbox[1] == 225
+    assert cut_region(disc, np.array([115.0, 300.0]), np.array([0.0, 1.0])) is None  # all above
+
+
+# a bloom 0.70 m away and one 15 cm behind it, lower down: merged in both views, one region
+# not too large for one bloom at the depth between them
+STEPPED = np.array([[0.0, 0.70, 0.0], [0.006, 0.85, -0.028]])
+
+
+def _stepped_blooms(rig: Rig) -> list[np.ndarray]:
+    images = []
+    for k, cam in enumerate(rig.cameras):
+        im = np.full((cam.height, cam.width, 3), (230, 200, 170), np.uint8)  # flat sky
+        for c, r_m, colour in (
+            (STEPPED[1], 0.018, (150, 120, 235)),
+            (STEPPED[0], 0.02, (120, 60, 220)),
+        ):
+            uv = cam.project(c[None])[0] * 16
+            r = cam.K[0, 0] * r_m / cam.depth(c[None])[0] * 16
+            cv2.circle(im, (round(uv[0]), round(uv[1])), round(r), colour, -1, cv2.LINE_AA, 4)
+        noise = np.random.default_rng(k).normal(0, 2.0, im.shape)  # sensor noise, per view
+        images.append(np.clip(im + noise, 0, 255).astype(np.uint8))
+    return images
+
+
+def test_blooms_stacked_at_two_depths_and_merged_in_both_views_give_two_targets() -> None:
+    """The silhouette ends of the one region on the lines through the front bloom shift 20 px
+    less than on those through the bloom behind: the region is cut along the lines at the
+    step (between the front bloom's lowest rows, v 262, and the one behind), and each part gives
+    its bloom. Without the cut, one target between them (7.8 mm from the front bloom, the one
+    behind not found); without the images the sky beyond the front bloom's ends cannot show
+    them to be its own outline, not an occluder's, and there is no cut."""
+    rig = line_rig(2, 0.1)
+    ims = _stepped_blooms(rig)
+    sa, sb = segment_rose(ims[0]), segment_rose(ims[1])
+    assert len(sa.regions) == len(sb.regions) == 1
+    ra, rb = sa.regions[0], sb.regions[0]
+    ends = silhouette_ends(rig[0], rig[1], ra, rb, views=(ims[0], ims[1]))
+    assert ends.step is not None
+    _, e = epipolar_direction(rig[0], rig[1], ra.centroid)
+    cut_v = float((ra.centroid + ends.step * np.array([-e[1], e[0]]))[1])
+    assert 255 < cut_v < 266
+    assert silhouette_ends(rig[0], rig[1], ra, rb).step is None
+    flat = PipelineParams(centre_behind_m=0.0)  # drawn discs: no petals nearer than the centre
+    loc = run_pipeline(ims, rig, "rose", params=flat)
+    pos = np.array([t.position for t in loc.targets]).reshape(-1, 3)
+    err = np.linalg.norm(pos[:, None] - STEPPED[None], axis=2)  # (targets, blooms)
+    assert err.shape == (2, 2)
+    assert err[:, 0].min() < 0.003 and err[:, 1].min() < 0.008  # measured 1.1 and 5.1 mm
+
+
 def _wide_stacked(x_offset_px: float) -> tuple[list[np.ndarray], Rig, np.ndarray]:
     """Two wide blooms (34 mm, 0.6 as tall as wide) merged one above the other, the lower one
     10 cm behind; its centre `x_offset_px` to the left of the upper's midway between the views
@@ -680,8 +740,10 @@ def test_a_bloom_wider_in_one_view_keeps_both_ends_unless_an_occluder_forms_one(
     ims = _tilted_views(31.75, None)
     sa, sb = segment_rose(ims[0]), segment_rose(ims[1])
     ra, rb = sa.regions[0], sb.regions[0]
-    alone, one = edge_pixel_sided(rig[0], rig[1], ra, rb)
-    both, one_with_views = edge_pixel_sided(rig[0], rig[1], ra, rb, views=(ims[0], ims[1]))
+    alone = silhouette_ends(rig[0], rig[1], ra, rb)
+    both = silhouette_ends(rig[0], rig[1], ra, rb, views=(ims[0], ims[1]))
+    one, one_with_views = alone.one_side, both.one_side
+    alone, both = alone.pixel, both.pixel
     assert one and not one_with_views
     assert alone is not None and both is not None
     assert abs(abs(alone[0] - 270) - 1.75) < 0.4
@@ -690,6 +752,7 @@ def test_a_bloom_wider_in_one_view_keeps_both_ends_unless_an_occluder_forms_one(
     ims = _tilted_views(30.0, -93.0 + 90.0)
     sa, sb = segment_rose(ims[0]), segment_rose(ims[1])
     ra, rb = sa.regions[0], sb.regions[0]
-    kept, one_leaf = edge_pixel_sided(rig[0], rig[1], ra, rb, views=(ims[0], ims[1]))
+    leaf = silhouette_ends(rig[0], rig[1], ra, rb, views=(ims[0], ims[1]))
+    kept, one_leaf = leaf.pixel, leaf.one_side
     assert one_leaf and kept is not None
     assert abs(kept[0] - (ra.centroid[0] - 90.0)) < 0.4  # the leaf cut a's region: its centroid

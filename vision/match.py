@@ -44,6 +44,8 @@ class Match:
         pixels: (n, 2) measured pixels [px], one per camera.
         score: Matcher-specific quality (overlap, NCC, or minus the summed epipolar distance).
         agreement: Lowest silhouette correlation after alignment (`refine_match`), else NaN.
+        depth_step: With the silhouette ends of a stereo match, where their disparity steps
+            across the epipolar lines (`Ends.step`), else None.
     """
 
     cameras: tuple[int, ...]
@@ -51,6 +53,7 @@ class Match:
     pixels: FloatArray
     score: float
     agreement: float = float("nan")
+    depth_step: float | None = None
 
 
 @dataclass(frozen=True)
@@ -796,7 +799,7 @@ def refine_match(
 
     Cameras whose region is unknown (-1) keep their pixel. The match's `agreement` becomes the
     lowest silhouette correlation over its cameras. `views` (the rig's images) let the ends'
-    disparity tell an occluder's end from the bloom's own (`edge_pixel_sided`).
+    disparity tell an occluder's end from the bloom's own (`silhouette_ends`).
     """
     c0, r0 = m.cameras[0], m.regions[0]
     if r0 < 0:
@@ -805,6 +808,7 @@ def refine_match(
     pix = m.pixels.copy()
     pix[0] = ra.centroid
     agree = 1.0
+    step: float | None = None
     for k in range(1, len(m.cameras)):
         c, r = m.cameras[k], m.regions[k]
         if r >= 0:
@@ -812,7 +816,10 @@ def refine_match(
             ep, one_side = None, False
             if p is None or p.edges:
                 pair = None if views is None else (views[c0], views[c])
-                ep, one_side = edge_pixel_sided(rig[c0], rig[c], ra, rb, views=pair)
+                ends = silhouette_ends(rig[c0], rig[c], ra, rb, views=pair)
+                ep, one_side = ends.pixel, ends.one_side
+                if len(m.cameras) == 2:
+                    step = ends.step
             if ep is not None and not (p is not None and p.symmetric):
                 # the ends give the disparity (the alignment only measures the agreement there),
                 # unless one side's ends alone gave it and the whole silhouettes agree well at a
@@ -839,7 +846,7 @@ def refine_match(
             if ep is not None:
                 pix[k] = ep
             agree = min(agree, a)
-    return Match(m.cameras, m.regions, pix, m.score, agree)
+    return Match(m.cameras, m.regions, pix, m.score, agree, step)
 
 
 # ---- disparity from the bloom's outline, line by line -----------------------------------------
@@ -877,6 +884,11 @@ class EdgeParams:
         outside_max_foliage: ... and then an occluder's only when at least this fraction of
             it is green: a leaf in front can be smooth, and under low light its shading drowns
             in the sensor noise; sky and bare soil are not green.
+        step_gap_px: Both sides' ends on the lines on one side of a cut across them shift by
+            at least this more than on the other side, and the nearer lines' ends are the
+            region's own outline: two blooms one above the other at depths apart by more than
+            a bloom's depth (`Ends.step`); 0 turns the test off [px] ...
+        step_min_lines: ... each part holding at least this many lines with usable ends.
     """
 
     blur_px: float = 0.7
@@ -891,6 +903,8 @@ class EdgeParams:
     outside_min_ncc: float = 0.5
     outside_min_std: float = 1.0
     outside_max_foliage: float = 0.8
+    step_gap_px: float = 10.0
+    step_min_lines: int = 5
 
 
 def _line_profile(
@@ -955,11 +969,33 @@ def edge_pixel(
     views: tuple[U8Array, U8Array] | None = None,
 ) -> FloatArray | None:
     """The pixel of b that corresponds to a's centroid, from the silhouette ends line by line
-    (`edge_pixel_sided` without its second value)."""
-    return edge_pixel_sided(cam_a, cam_b, ra, rb, p, side, views)[0]
+    (`silhouette_ends`' pixel)."""
+    return silhouette_ends(cam_a, cam_b, ra, rb, p, side, views).pixel
 
 
-def edge_pixel_sided(
+@dataclass(frozen=True)
+class Ends:
+    """What the silhouette ends of a matched pair say (`silhouette_ends`).
+
+    Attributes:
+        pixel: The pixel of b that corresponds to a's centroid; None when too few usable ends.
+        one_side: Whether one side's ends alone gave it (the sides disagreed by more than
+            `side_gap_px`, and, with the images, the texture beyond the nearer side moved
+            with it when they disagreed by at most `own_gap_px`).
+        step: Where the disparity of both sides' ends steps by at least `step_gap_px` between
+            the lines on one side and those on the other, the nearer lines' ends being the
+            region's own outline (the texture beyond them does not move with them): two
+            blooms at different depths, one above the other across the lines, merged in both
+            views. The offset of the cut from a's centroid across the lines (along (-e_y, e_x),
+            e the lines' direction) [px]; None when there is no such step (or no images).
+    """
+
+    pixel: FloatArray | None
+    one_side: bool = False
+    step: float | None = None
+
+
+def silhouette_ends(
     cam_a: Camera,
     cam_b: Camera,
     ra: Region,
@@ -967,16 +1003,15 @@ def edge_pixel_sided(
     p: EdgeParams | None = None,
     side: int | None = None,
     views: tuple[U8Array, U8Array] | None = None,
-) -> tuple[FloatArray | None, bool]:
-    """The pixel of b that corresponds to a's centroid, from the silhouette ends line by line;
-    and whether one side's ends alone gave it (the sides disagreed by more than
-    `side_gap_px`, and, with `views` (a's and b's images), the texture beyond the nearer
-    side moved with it when they disagreed by at most `own_gap_px`).
+) -> Ends:
+    """The pixel of b that corresponds to a's centroid, from the silhouette ends line by line,
+    and what else the ends show (`Ends`).
 
     Lines run along b's epipolar direction through a's centroid; the same direction is used in
     both images (cameras of a rig are near-parallel). `side` 0 / 1 uses only the ends nearer /
     farther along that direction (the other side is not the bloom's outline, e.g. where a
-    merged region was split). Returns None when too few usable ends.
+    merged region was split). `views` (a's and b's images) let the texture beyond an end tell
+    an occluder's end from the bloom's own.
     """
     p = p or EdgeParams()
     p0, e = epipolar_direction(cam_a, cam_b, ra.centroid)  # e: towards larger depth
@@ -996,7 +1031,7 @@ def edge_pixel_sided(
     s = np.arange(np.floor(s_lo) - 3.0, np.ceil(s_hi) + 3.0 + 1e-9, p.step_px)
     t = np.arange(np.ceil(t_lo), np.floor(t_hi) + 1.0)
     if len(t) == 0:
-        return None, False
+        return Ends(None)
     pad = int(np.ceil(3 * p.blur_px)) + 1
     T = len(t)
     bases = np.stack((ra.centroid[None] + t[:, None] * n[None], q0[None] + t[:, None] * n[None]))
@@ -1030,10 +1065,41 @@ def edge_pixel_sided(
     near_side, far_side = out
     if side is not None:  # one end only (the other is not the bloom's outline)
         if len(out[side]) < p.min_samples:
-            return None, False
-        return np.asarray(q0 + _median(out[side]) * e, dtype=np.float64), False
+            return Ends(None)
+        return Ends(np.asarray(q0 + _median(out[side]) * e, dtype=np.float64))
     if len(near_side) + len(far_side) < 2 * p.min_samples:
-        return None, False
+        return Ends(None)
+
+    def own_outline(
+        k: int, rows: npt.NDArray[np.bool_], span: tuple[float, float], above: float
+    ) -> bool:
+        """Whether side k's ends on `rows` are the region's own outline, not an occluder's:
+        the texture beyond them (followed over the shifts `span`, `outside_shift`) moves with
+        something farther than `above`."""
+        assert views is not None
+        beyond = outside_shift(
+            views, (bases[0][rows], bases[1][rows]), e, x[0, k][rows],
+            -1.0 if k == 0 else 1.0, span, p,
+        )  # fmt: skip
+        if beyond.shift is None:  # nothing to follow: a smooth leaf may still be one
+            return beyond.foliage < p.outside_max_foliage
+        return beyond.shift > above
+
+    step = None
+    if views is not None and p.step_gap_px > 0:
+        cut = _depth_step(shifts, ok[0] & ok[1], p)
+        if cut is not None:
+            near_rows, between, m_near, m_far = cut
+            if all(
+                own_outline(
+                    k,
+                    near_rows,
+                    (float(m_near[k]) - 4.0, float(m_far[k]) + 8.0),
+                    float(m_near[k]) + p.own_margin_px,
+                )
+                for k in (0, 1)
+            ):
+                step = float(np.interp(between, np.arange(T), t))
     shift = _median(np.concatenate(out))
     one_side = False
     if len(near_side) >= p.min_samples and len(far_side) >= p.min_samples:
@@ -1043,19 +1109,51 @@ def edge_pixel_sided(
             nearer = 0 if m_lo < m_hi else 1  # an occluder's end is nearer: smaller shift
             own = False
             if views is not None and gap <= p.own_gap_px:
-                rows = ok[nearer]
-                beyond = outside_shift(
-                    views, (bases[0][rows], bases[1][rows]), e, x[0, nearer][rows],
-                    -1.0 if nearer == 0 else 1.0, (min(m_lo, m_hi) - 4.0, max(m_lo, m_hi) + 8.0), p,
-                )  # fmt: skip
-                if beyond.shift is None:  # nothing to follow: a smooth leaf may still be one
-                    own = beyond.foliage < p.outside_max_foliage
-                else:
-                    own = beyond.shift > max(m_lo, m_hi) - p.own_margin_px
+                own = own_outline(
+                    nearer,
+                    ok[nearer],
+                    (min(m_lo, m_hi) - 4.0, max(m_lo, m_hi) + 8.0),
+                    max(m_lo, m_hi) - p.own_margin_px,
+                )
             if not own:
                 shift = max(m_lo, m_hi)
                 one_side = True
-    return np.asarray(q0 + shift * e, dtype=np.float64), one_side
+    return Ends(np.asarray(q0 + shift * e, dtype=np.float64), one_side, step)
+
+
+def _depth_step(
+    shifts: FloatArray, rows: npt.NDArray[np.bool_], p: EdgeParams
+) -> tuple[npt.NDArray[np.bool_], float, FloatArray, FloatArray] | None:
+    """A step of the ends' disparity between the first lines and the last: both sides' shifts
+    (2, T) on `rows` (T,) split at the line of least squared deviation of the two sides' mean
+    from each part's mean; each side's medians on the two parts at least `step_gap_px` apart,
+    the same way. Returns the nearer (smaller-shift) part's lines (T,), the cut's line index
+    (fractional, between the parts), and each side's median on the nearer and on the farther
+    part (2,), (2,); or None."""
+    idx = np.flatnonzero(rows)
+    m = p.step_min_lines
+    if len(idx) < 2 * m:
+        return None
+    v = shifts[:, idx]
+    if float(np.ptp(v[0])) < p.step_gap_px or float(np.ptp(v[1])) < p.step_gap_px:
+        return None
+    mean = v.mean(axis=0)
+    # squared deviation of the first c lines from their mean plus the rest's, for every c
+    c1, c2 = np.cumsum(mean), np.cumsum(mean * mean)
+    c = np.arange(1, len(mean))
+    left = c2[:-1] - c1[:-1] ** 2 / c
+    cost = left + (c2[-1] - c2[:-1]) - (c1[-1] - c1[:-1]) ** 2 / (len(mean) - c)
+    k = int(np.argmin(cost[m - 1 : len(mean) - m])) + m  # parts: lines idx[:k] and idx[k:]
+    first = np.array([_median(v[j, :k]) for j in (0, 1)])
+    last = np.array([_median(v[j, k:]) for j in (0, 1)])
+    gap = last - first
+    if gap[0] * gap[1] <= 0 or float(np.abs(gap).min()) < p.step_gap_px:
+        return None
+    near_first = bool(gap[0] > 0)
+    near_rows = np.zeros(len(rows), bool)
+    near_rows[idx[:k] if near_first else idx[k:]] = True
+    near, far = (first, last) if near_first else (last, first)
+    return near_rows, 0.5 * float(idx[k - 1] + idx[k]), near, far
 
 
 @dataclass(frozen=True)

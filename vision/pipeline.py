@@ -31,6 +31,7 @@ from vision.segment import (
     Region,
     Segmentation,
     U8Array,
+    cut_region,
     segment_litchi_views,
     split_in_two,
 )
@@ -363,7 +364,11 @@ def run_pipeline(
                 parts = parts or _split_merged(segs, rig, mt, tri, depths, p, all_views=False)
                 halves += [(t, mt, z, False) for t, z in parts]
             continue
-        parts = _merged_in_one_view(segs, rig, mt, p, unmatched) if split_merged else []
+        parts = []
+        if split_merged:
+            parts = _split_stacked(segs, rig, mt, p) or _merged_in_one_view(
+                segs, rig, mt, p, unmatched
+            )
         if parts:
             halves += [(t, mt, z, False) for t, z in parts]
             continue
@@ -613,6 +618,28 @@ def _split_merged(
     if len(out) == 2 and np.linalg.norm(out[0][0].position - out[1][0].position) < SPLIT_MIN_SEP_M:
         return [(Target(tri.position, mt.cameras, mt.pixels, tri.rms_px), depths)]
     return out
+
+
+def _split_stacked(
+    segs: Sequence[Segmentation], rig: Rig, mt: Match, p: PipelineParams
+) -> list[tuple[Target, FloatArray]]:
+    """Targets of two blooms one above the other across the epipolar lines, at depths the
+    silhouette ends' disparity steps between (`Match.depth_step`), merged in both views: each
+    view's region is cut along the lines at the step and the parts on the same side of the cut
+    are paired (`_half_targets`: each takes the disparity of its own outline's ends)."""
+    regions = _match_regions(segs, mt)
+    if regions is None or mt.depth_step is None:
+        return []
+    cams = [rig[c] for c in mt.cameras]
+    p0, e = epipolar_direction(cams[0], cams[1], regions[0].centroid)
+    n = np.array([-e[1], e[0]])
+    q0 = p0 + e * float((regions[1].centroid - p0) @ e)
+    a = cut_region(regions[0], regions[0].centroid + mt.depth_step * n, n)
+    b = cut_region(regions[1], q0 + mt.depth_step * n, n)
+    if a is None or b is None:
+        return []
+    tris = triangulate_many(cams, np.array([[a[i].centroid, b[i].centroid] for i in (0, 1)]))
+    return _half_targets(cams, mt.cameras, [(a[i], b[i], tris[i]) for i in (0, 1)], 0, p)
 
 
 def _half_targets(

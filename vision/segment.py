@@ -717,16 +717,34 @@ def split_in_two(
     side = labels.ravel() == 1
     if min(int(side.sum()), int((~side).sum())) < 0.25 * len(P):
         return None
-    x0, y0 = region.bbox[:2]
+    return _two_parts(region, ys, xs, side)
+
+
+def _two_parts(
+    region: Region, ys: npt.NDArray[np.intp], xs: npt.NDArray[np.intp], side: BoolArray
+) -> tuple[Region, Region] | None:
+    """The region's pixels (ys, xs) (in its mask) where `side` is False, and where it is True;
+    None when a part is empty."""
     parts = []
     for s in (False, True):
         m = np.zeros_like(region.mask)
         m[ys[side == s], xs[side == s]] = True
-        r = _region(m, x0, y0)
+        r = _region(m, *region.bbox[:2])
         if r is None:
             return None
         parts.append(r)
     return parts[0], parts[1]
+
+
+def cut_region(
+    region: Region, point: FloatArray, normal: FloatArray
+) -> tuple[Region, Region] | None:
+    """The parts of a region on either side of the line through `point` (u, v) [px] across
+    `normal` (2,): first the pixels with (x - point) . normal < 0. None when a part is empty."""
+    ys, xs = np.nonzero(region.mask)
+    x0, y0 = region.bbox[:2]
+    side = (xs + x0 - point[0]) * normal[0] + (ys + y0 - point[1]) * normal[1] >= 0
+    return _two_parts(region, ys, xs, side)
 
 
 def _split_discs(mask: U8Array, p: LitchiParams) -> list[BoolArray]:
