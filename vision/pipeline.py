@@ -173,8 +173,10 @@ class PipelineParams:
             the halves paired across the views by the lower reprojection error, and each half
             pair kept when it passes the checks; with `edges` the halves take the disparity of
             their outline's ends (`edge_pixel`: both ends for halves stacked across the
-            epipolar lines, the outer end for halves side by side). None: the crop's default
-            (`SPLIT_MERGED`).
+            epipolar lines, the outer end for halves side by side). A match whose ends'
+            disparity steps between two blooms one above the other (`Match.depth_step`) is
+            cut at the step instead, whatever its size (`_split_stacked`). None: the crop's
+            default (`SPLIT_MERGED`).
         centre_behind_m: Move each target this far back along the ray from its cameras'
             mean centre [m]: the triangulated point is that of the outline the cameras see,
             and a bloom's outline is widest at its splayed outer petals, above the head's
@@ -359,7 +361,8 @@ def run_pipeline(
             continue
         if not plausible_match(segs, rig, mt, depths, p_check):
             if split_merged:
-                parts = _split_merged(segs, rig, mt, tri, depths, p)
+                parts = _split_stacked(segs, rig, mt, p)
+                parts = parts or _split_merged(segs, rig, mt, tri, depths, p)
                 parts = parts or _split_one_view(segs, rig, mt, depths, p, unmatched)
                 parts = parts or _split_merged(segs, rig, mt, tri, depths, p, all_views=False)
                 halves += [(t, mt, z, False) for t, z in parts]
