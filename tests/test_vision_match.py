@@ -426,7 +426,8 @@ def test_a_region_is_cut_along_a_line() -> None:
 STEPPED = np.array([[0.0, 0.70, 0.0], [0.006, 0.85, -0.028]])
 
 
-def _stepped_blooms(rig: Rig) -> list[np.ndarray]:
+def _stepped_blooms(rig: Rig, leaf: bool = False) -> list[np.ndarray]:
+    """With `leaf`, a leaf in front of the lower half of the bloom behind, in view b only."""
     images = []
     for k, cam in enumerate(rig.cameras):
         im = np.full((cam.height, cam.width, 3), (230, 200, 170), np.uint8)  # flat sky
@@ -437,6 +438,11 @@ def _stepped_blooms(rig: Rig) -> list[np.ndarray]:
             uv = cam.project(c[None])[0] * 16
             r = cam.K[0, 0] * r_m / cam.depth(c[None])[0] * 16
             cv2.circle(im, (round(uv[0]), round(uv[1])), round(r), colour, -1, cv2.LINE_AA, 4)
+        if leaf and k == 1:
+            u, v = cam.project(STEPPED[1][None])[0]
+            cv2.rectangle(
+                im, (int(u - 20), int(v + 6)), (int(u + 4), int(v + 30)), (40, 120, 40), -1
+            )
         noise = np.random.default_rng(k).normal(0, 2.0, im.shape)  # sensor noise, per view
         images.append(np.clip(im + noise, 0, 255).astype(np.uint8))
     return images
@@ -466,6 +472,19 @@ def test_blooms_stacked_at_two_depths_and_merged_in_both_views_give_two_targets(
     err = np.linalg.norm(pos[:, None] - STEPPED[None], axis=2)  # (targets, blooms)
     assert err.shape == (2, 2)
     assert err[:, 0].min() < 0.003 and err[:, 1].min() < 0.008  # measured 1.1 and 5.1 mm
+
+
+def test_a_stacked_part_whose_silhouettes_disagree_gives_no_target() -> None:
+    """A leaf hides the lower half of the bloom behind in one view only: its part's silhouettes
+    agree less than a match's must (`MIN_AGREEMENT`), so it gives no target (without that
+    check, one 83 mm off it); the front bloom's part is found as before."""
+    rig = line_rig(2, 0.1)
+    flat = PipelineParams(centre_behind_m=0.0)
+    loc = run_pipeline(_stepped_blooms(rig, leaf=True), rig, "rose", params=flat)
+    assert any(m.depth_step is not None for m in loc.matches)
+    pos = np.array([t.position for t in loc.targets]).reshape(-1, 3)
+    err = np.linalg.norm(pos[:, None] - STEPPED[None], axis=2)
+    assert len(pos) == 1 and err[0, 0] < 0.003
 
 
 def _wide_stacked(x_offset_px: float) -> tuple[list[np.ndarray], Rig, np.ndarray]:

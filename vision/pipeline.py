@@ -25,6 +25,7 @@ from vision.match import (
     epipolar_direction,
     get_matcher,
     refine_match,
+    silhouette_agreement,
 )
 from vision.segment import (
     SEGMENTERS,
@@ -361,7 +362,7 @@ def run_pipeline(
             continue
         if not plausible_match(segs, rig, mt, depths, p_check):
             if split_merged:
-                parts = _split_stacked(segs, rig, mt, p)
+                parts = _split_stacked(segs, rig, mt, p, min_agreement)
                 parts = parts or _split_merged(segs, rig, mt, tri, depths, p)
                 parts = parts or _split_one_view(segs, rig, mt, depths, p, unmatched)
                 parts = parts or _split_merged(segs, rig, mt, tri, depths, p, all_views=False)
@@ -369,7 +370,7 @@ def run_pipeline(
             continue
         parts = []
         if split_merged:
-            parts = _split_stacked(segs, rig, mt, p) or _merged_in_one_view(
+            parts = _split_stacked(segs, rig, mt, p, min_agreement) or _merged_in_one_view(
                 segs, rig, mt, p, unmatched
             )
         if parts:
@@ -624,12 +625,18 @@ def _split_merged(
 
 
 def _split_stacked(
-    segs: Sequence[Segmentation], rig: Rig, mt: Match, p: PipelineParams
+    segs: Sequence[Segmentation],
+    rig: Rig,
+    mt: Match,
+    p: PipelineParams,
+    min_agreement: float = 0.0,
 ) -> list[tuple[Target, FloatArray]]:
     """Targets of two blooms one above the other across the epipolar lines, at depths the
     silhouette ends' disparity steps between (`Match.depth_step`), merged in both views: each
     view's region is cut along the lines at the step and the parts on the same side of the cut
-    are paired (`_half_targets`: each takes the disparity of its own outline's ends)."""
+    are paired (`_half_targets`: each takes the disparity of its own outline's ends). A part
+    whose silhouettes agree less than `min_agreement` at that disparity gives no target, as a
+    match's would not."""
     regions = _match_regions(segs, mt)
     if regions is None or mt.depth_step is None:
         return []
@@ -642,7 +649,8 @@ def _split_stacked(
     if a is None or b is None:
         return []
     tris = triangulate_many(cams, np.array([[a[i].centroid, b[i].centroid] for i in (0, 1)]))
-    return _half_targets(cams, mt.cameras, [(a[i], b[i], tris[i]) for i in (0, 1)], 0, p)
+    pairs = [(a[i], b[i], tris[i]) for i in (0, 1)]
+    return _half_targets(cams, mt.cameras, pairs, 0, p, min_agreement=min_agreement)
 
 
 def _half_targets(
@@ -652,9 +660,11 @@ def _half_targets(
     split_view: int,
     p: PipelineParams,
     max_rms_px: float = SPLIT_MAX_RMS_PX,
+    min_agreement: float = 0.0,
 ) -> list[tuple[Target, FloatArray]]:
     """Targets of paired halves (region in camera 0, region in camera 1, their centroids'
-    triangulation), the halves cut from `split_view`'s region(s), that pass the checks."""
+    triangulation), the halves cut from `split_view`'s region(s), that pass the checks (with
+    `min_agreement`, also a match's: silhouettes agreeing at least that at the half's pixel)."""
     # The halves' disparity comes from the ends of their outline on the epipolar lines, as a
     # whole bloom's does (`edge_pixel`), not from their centroids: the split cuts the two views
     # at different places when a leaf or the other bloom hides a different part in each (such
@@ -680,6 +690,8 @@ def _half_targets(
         if not _in_range(z, p) or any(
             _oversize(r, c, float(zi), p) for r, c, zi in zip((ra, rb), cams, z, strict=True)
         ):
+            continue
+        if min_agreement > 0 and silhouette_agreement(ra, rb, pix[1]) < min_agreement:
             continue
         out.append((Target(half.position, cam_ids, pix, half.rms_px), z))
     return out
