@@ -20,6 +20,7 @@ from vision.segment import (
     segment_litchi,
     segment_litchi_views,
     segment_rose,
+    split_in_two,
 )
 from vision.synthetic import line_rig, make_scene, render
 
@@ -197,3 +198,25 @@ def test_bad_input() -> None:
         segment(np.zeros((10, 10, 3), np.uint8), "tulip")
     with pytest.raises(VisionError, match="BGR"):
         segment_rose(np.zeros((10, 10), np.uint8))
+
+
+def test_a_rose_region_keeps_the_colour_thresholds_own_outline() -> None:
+    """The closing that joins a bloom's petals also fills a notch in its outline; the region's
+    outline mask is the threshold's own pixels: the notch stays out of it, the rest of the
+    region is in, and the halves of a split keep their share of it."""
+    im = np.full((480, 640, 3), (230, 200, 170), np.uint8)  # sky
+    cv2.circle(im, (320, 240), 25, (120, 60, 220), -1)  # a pink bloom
+    im[236:244, 338:346] = (230, 200, 170)  # a notch 8 px deep in its right edge
+    r = segment_rose(im).regions[0]
+    assert r.outline is not None and r.outline.shape == r.mask.shape
+    assert not (r.outline & ~r.mask).any()
+    x0, y0 = r.bbox[:2]
+    assert r.mask[240 - y0, 340 - x0] and not r.outline[240 - y0, 340 - x0]  # closed, not own
+    assert r.area - 80 <= np.count_nonzero(r.outline) < r.area
+    halves = split_in_two(r)
+    assert halves is not None
+    for h in halves:
+        assert h.outline is not None
+        hx, hy = h.bbox[0] - x0, h.bbox[1] - y0
+        own = r.outline[hy : hy + h.mask.shape[0], hx : hx + h.mask.shape[1]]
+        assert np.array_equal(h.outline, h.mask & own)

@@ -655,8 +655,19 @@ class AlignParams:
     edge_max_dev_px: float = 3.5
 
 
-def _soft_mask(r: Region, pad: int, sigma: float) -> npt.NDArray[np.float32]:
-    m = cv2.copyMakeBorder(r.mask.view(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+def _soft_mask(
+    r: Region, pad: int, sigma: float, outline_min_frac: float | None = None
+) -> npt.NDArray[np.float32]:
+    """The region's mask padded by `pad` and blurred; with `outline_min_frac`, its outline mask
+    instead when that holds at least this fraction of its pixels (`EdgeParams`)."""
+    mask = r.mask
+    if (
+        outline_min_frac is not None
+        and r.outline is not None
+        and int(np.count_nonzero(r.outline)) >= outline_min_frac * r.area
+    ):
+        mask = r.outline
+    m = cv2.copyMakeBorder(mask.view(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
     m = m.astype(np.float32)
     return np.asarray(cv2.GaussianBlur(m, (0, 0), sigma) if sigma > 0 else m, dtype=np.float32)
 
@@ -889,6 +900,12 @@ class EdgeParams:
             region's own outline: two blooms one above the other at depths apart by more than
             a bloom's depth (`Ends.step`); 0 turns the test off [px] ...
         step_min_lines: ... each part holding at least this many lines with usable ends.
+        outline_min_frac: The ends are those of the region's outline mask (`Region.outline`:
+            the pixels the colour threshold itself passed, before the closing that joins a
+            bloom's petals into one region, which also fills notches and bridges gaps
+            differently in each view) when it holds at least this fraction of the region's
+            pixels; a dimmer or noisier region, of which the threshold passes fewer, keeps its
+            closed mask, whose closing smooths its ragged outline. Above 1: never.
     """
 
     blur_px: float = 0.7
@@ -905,6 +922,7 @@ class EdgeParams:
     outside_max_foliage: float = 0.8
     step_gap_px: float = 10.0
     step_min_lines: int = 5
+    outline_min_frac: float = 0.98
 
 
 def _line_profile(
@@ -1039,7 +1057,11 @@ def silhouette_ends(
     prof = np.concatenate(
         [
             _line_profile(
-                _soft_mask(r, pad, p.blur_px), np.array(r.bbox[:2], float) - pad, base, e, s
+                _soft_mask(r, pad, p.blur_px, p.outline_min_frac),
+                np.array(r.bbox[:2], float) - pad,
+                base,
+                e,
+                s,
             )
             for r, base in ((ra, bases[0]), (rb, bases[1]))
         ]

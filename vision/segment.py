@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import cv2
@@ -47,6 +47,9 @@ class Region:
         mask: (y1 - y0, x1 - x0) bool mask of the region inside its bbox.
         radius: Radius estimate [px] (fitted circle, or sqrt(area / pi)).
         circle: Whether the centre came from a fitted (Hough) circle.
+        outline: The mask's pixels that the colour threshold itself passed, before the closing
+            that joins a bloom's petals into one region (same shape as `mask`), or None; the
+            silhouette ends are measured on it (`vision.match.EdgeParams.outline_min_frac`).
     """
 
     centroid: FloatArray
@@ -55,6 +58,7 @@ class Region:
     mask: BoolArray = field(repr=False)
     radius: float
     circle: bool = False
+    outline: BoolArray | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         """The segmentation-answer record: centroid, bbox, area."""
@@ -333,9 +337,13 @@ def _components(mask: U8Array) -> tuple[npt.NDArray[np.int32], list[Box]]:
 
 
 def regions_from_mask(
-    mask: U8Array, split: SplitParams, refine: Callable[[Region], Region] | None = None
+    mask: U8Array,
+    split: SplitParams,
+    refine: Callable[[Region], Region] | None = None,
+    outline: U8Array | None = None,
 ) -> tuple[Region, ...]:
-    """Connected components of a binary mask, split into touching blobs, as regions."""
+    """Connected components of a binary mask, split into touching blobs, as regions; with
+    `outline` (the mask before its closing, same shape), each region's `outline` from it."""
     lab, boxes = _components(mask)
     min_area = max(split.min_area_px, int(split.min_area_frac * mask.shape[0] * mask.shape[1]))
     regions: list[Region] = []
@@ -355,12 +363,16 @@ def regions_from_mask(
                 continue
             x0, y0, bw, bh = cv2.boundingRect(u8)
             x1, y1 = x0 + bw, y0 + bh
+            own = pm[y0:y1, x0:x1].copy()
             r = Region(
                 centroid=np.array([mo["m10"] / mo["m00"] + x, mo["m01"] / mo["m00"] + y]),
                 bbox=(x + x0, y + y0, x + x1, y + y1),
                 area=a,
-                mask=pm[y0:y1, x0:x1].copy(),
+                mask=own,
                 radius=float(np.sqrt(a / np.pi)),
+                outline=None
+                if outline is None
+                else own & (outline[y + y0 : y + y1, x + x0 : x + x1] > 0),
             )
             regions.append(refine(r) if refine is not None else r)
     regions.sort(key=lambda r: (float(r.centroid[1]), float(r.centroid[0])))
@@ -384,6 +396,12 @@ def _closing(mask: U8Array, size: int) -> U8Array:
 # ---- rose ---------------------------------------------------------------------------------
 def rose_mask(image: U8Array, params: RoseParams | None = None) -> U8Array:
     """Binary mask (uint8 0/255) of pink-to-red pixels by HSI hue, saturation, intensity."""
+    return rose_masks(image, params)[1]
+
+
+def rose_masks(image: U8Array, params: RoseParams | None = None) -> tuple[U8Array, U8Array]:
+    """`rose_mask` before and after its closing (uint8 0/255 each): the first is the colour
+    threshold's own outline, opened (no speckles); the second joins a bloom's petals."""
     p = params or RoseParams()
     img = _check_image(image)
     hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV_FULL)  # hue 0..255 for 0..360 deg
@@ -397,7 +415,8 @@ def rose_mask(image: U8Array, params: RoseParams | None = None) -> U8Array:
         )
     else:
         ok = cv2.inRange(hsv, (lo, smin, vmin), (hi, 255, 255))
-    return _closing(_opening(np.asarray(ok, np.uint8), p.open_px), p.close_px)
+    opened = _opening(np.asarray(ok, np.uint8), p.open_px)
+    return opened, _closing(opened, p.close_px)
 
 
 def segment_rose(image: U8Array, params: RoseParams | None = None) -> Segmentation:
@@ -408,8 +427,8 @@ def segment_rose(image: U8Array, params: RoseParams | None = None) -> Segmentati
         params: Thresholds; defaults suit pink-to-red blooms under daylight and low light.
     """
     p = params or RoseParams()
-    mask = rose_mask(image, p)
-    return Segmentation(regions_from_mask(mask, p.split), mask)
+    opened, mask = rose_masks(image, p)
+    return Segmentation(regions_from_mask(mask, p.split, outline=opened), mask)
 
 
 # ---- litchi -------------------------------------------------------------------------------
@@ -732,6 +751,10 @@ def _two_parts(
         r = _region(m, *region.bbox[:2])
         if r is None:
             return None
+        if region.outline is not None:  # the part's pixels of the parent's outline mask
+            x0, y0 = r.bbox[0] - region.bbox[0], r.bbox[1] - region.bbox[1]
+            h, w = r.mask.shape
+            r = replace(r, outline=r.mask & region.outline[y0 : y0 + h, x0 : x0 + w])
         parts.append(r)
     return parts[0], parts[1]
 
