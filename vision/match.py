@@ -702,6 +702,17 @@ def epipolar_direction(
     return p0, d / max(float(np.hypot(d[0], d[1])), 1e-12)
 
 
+def line_frame(
+    cam_a: Camera, cam_b: Camera, ra: Region, rb: Region
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The frame of the lines along which a's region is compared with b's: the epipolar
+    direction e of a's centroid (towards larger depth), the normal n = (-e_y, e_x) across the
+    lines, and q0, the point of a's centroid's epipolar line in b nearest b's centroid."""
+    p0, e = epipolar_direction(cam_a, cam_b, ra.centroid)
+    q0 = p0 + e * float((rb.centroid - p0) @ e)
+    return e, np.array([-e[1], e[0]]), q0
+
+
 def align_pixel(
     cam_a: Camera, cam_b: Camera, ra: Region, rb: Region, p: AlignParams | None = None
 ) -> tuple[FloatArray, float]:
@@ -723,9 +734,7 @@ def align_pixel(
     ta = _soft_mask(ra, pad_a, p.blur_px)
     # a's centroid relative to the top-left of its (padded) soft mask
     ca_local = ra.centroid - np.array(ra.bbox[:2], float) + pad_a
-    p0, e = epipolar_direction(cam_a, cam_b, ra.centroid)
-    # the point of the line nearest b's centroid is the search centre
-    q0 = p0 + e * float((rb.centroid - p0) @ e)
+    e, _, q0 = line_frame(cam_a, cam_b, ra, rb)  # q0, nearest b's centroid: the search centre
     s = np.arange(-search, search + 1e-9, p.step_px)
     q = q0[None] + s[:, None] * e[None]
     tl_glob = q - ca_local[None]  # a's mask top-left in b's image coordinates
@@ -1032,9 +1041,7 @@ def silhouette_ends(
     an occluder's end from the bloom's own.
     """
     p = p or EdgeParams()
-    p0, e = epipolar_direction(cam_a, cam_b, ra.centroid)  # e: towards larger depth
-    n = np.array([-e[1], e[0]])
-    q0 = p0 + e * float((rb.centroid - p0) @ e)
+    e, n, q0 = line_frame(cam_a, cam_b, ra, rb)
     # the lines and their sampling cover both regions' boxes (in line coordinates)
     (ax0, ay0, ax1, ay1), (bx0, by0, bx1, by1) = ra.bbox, rb.bbox
     corners = np.array(
@@ -1121,7 +1128,7 @@ def silhouette_ends(
                 )
                 for k in (0, 1)
             ):
-                step = float(np.interp(between, np.arange(T), t))
+                step = float(t[0] + between)  # the lines lie 1 px apart
     shift = _median(np.concatenate(out))
     one_side = False
     if len(near_side) >= p.min_samples and len(far_side) >= p.min_samples:

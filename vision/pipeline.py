@@ -24,6 +24,7 @@ from vision.match import (
     edge_pixel,
     epipolar_direction,
     get_matcher,
+    line_frame,
     refine_match,
     silhouette_agreement,
 )
@@ -360,19 +361,17 @@ def run_pipeline(
         depths = np.array([c.depth(tri.position[None])[0] for c in cams])
         if not _in_range(depths, p) or _undersize(segs, mt, cams, depths, min_size):
             continue
-        if not plausible_match(segs, rig, mt, depths, p_check):
+        # two blooms at two depths, one above the other: cut at the step, whatever the size
+        parts = _split_stacked(segs, rig, mt, p, min_agreement) if split_merged else []
+        if not parts and not plausible_match(segs, rig, mt, depths, p_check):
             if split_merged:
-                parts = _split_stacked(segs, rig, mt, p, min_agreement)
-                parts = parts or _split_merged(segs, rig, mt, tri, depths, p)
+                parts = _split_merged(segs, rig, mt, tri, depths, p)
                 parts = parts or _split_one_view(segs, rig, mt, depths, p, unmatched)
                 parts = parts or _split_merged(segs, rig, mt, tri, depths, p, all_views=False)
                 halves += [(t, mt, z, False) for t, z in parts]
             continue
-        parts = []
-        if split_merged:
-            parts = _split_stacked(segs, rig, mt, p, min_agreement) or _merged_in_one_view(
-                segs, rig, mt, p, unmatched
-            )
+        if split_merged and not parts:
+            parts = _merged_in_one_view(segs, rig, mt, p, unmatched)
         if parts:
             halves += [(t, mt, z, False) for t, z in parts]
             continue
@@ -641,9 +640,7 @@ def _split_stacked(
     if regions is None or mt.depth_step is None:
         return []
     cams = [rig[c] for c in mt.cameras]
-    p0, e = epipolar_direction(cams[0], cams[1], regions[0].centroid)
-    n = np.array([-e[1], e[0]])
-    q0 = p0 + e * float((regions[1].centroid - p0) @ e)
+    _, n, q0 = line_frame(cams[0], cams[1], regions[0], regions[1])
     a = cut_region(regions[0], regions[0].centroid + mt.depth_step * n, n)
     b = cut_region(regions[1], q0 + mt.depth_step * n, n)
     if a is None or b is None:
