@@ -98,6 +98,7 @@ def _bad_rig(tmp_path: Path, scene_dir: Path, edit: str) -> Path:
         ("rig_wrong_size", "is 640x480, camera is 320x480"),
         ("rig_not_json", "not valid JSON"),
         ("rig_missing_file", "cannot read rig"),
+        ("fused_on_a_pair", "needs three or more cameras"),
     ],
 )
 def test_localize_bad_input_exit_2(
@@ -123,12 +124,21 @@ def test_localize_bad_input_exit_2(
         rig = tmp_path / "absent.json"
     argv = ["localize", "--rig", str(rig), "--images", *images, "--crop", "rose",
             "--json", str(tmp_path / "o.json")]  # fmt: skip
+    if case == "fused_on_a_pair":
+        argv += ["--method", "fused"]
     rc, _, err = _run(argv, capsys)
     assert rc == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("harvest localize: error:")
     assert message in lines[0]
     assert not (tmp_path / "o.json").exists()
+
+
+def test_the_cli_offers_the_pipelines_methods() -> None:
+    from sim.commands.vision import METHODS
+    from vision.pipeline import METHODS as PIPELINE_METHODS
+
+    assert METHODS == PIPELINE_METHODS
 
 
 def test_bad_choices_exit_2(

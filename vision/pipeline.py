@@ -10,6 +10,7 @@ import itertools
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any
 
 import cv2
@@ -17,7 +18,9 @@ import numpy as np
 
 from vision.camera import Camera, FloatArray, Rig
 from vision.errors import VisionError
+from vision.fuse import fuse_targets, stereo_pairs
 from vision.match import (
+    MATCHERS,
     AlignParams,
     Match,
     align_pixel,
@@ -40,12 +43,18 @@ from vision.segment import (
 from vision.shape import BloomFit, BloomFitParams, fit_bloom
 from vision.triangulate import Triangulation, triangulate_many
 
-# The default matching method per crop, for a stereo pair and for three or more cameras: the
-# best as measured on rendered scenes (recall, precision, 3D error; docs/vision.md,
-# scripts/bench_vision.py). With 4 cameras the multi-camera matcher found 78 % of the rose
-# blooms against 53 % for the pairwise epipolar matcher; on pairs the epipolar matcher led.
+# The method that fuses the stereo pipeline of the rig's nearest pairs with the multi-camera
+# matcher (`_fused`, `vision.fuse`): not a matcher of its own.
+FUSED = "fused"
+METHODS = (*MATCHERS, FUSED)
+# The default method per crop, for a stereo pair and for three or more cameras: the best as
+# measured on rendered scenes (recall, precision, 3D error; docs/vision.md,
+# scripts/bench_vision.py). On pairs the epipolar matcher leads. With 4 cameras (rose_multicam
+# 0-15) the multi-camera matcher alone found 121 of the 153 blooms that two cameras see (3.71 mm),
+# the stereo pair of the top layer 116 (2.95 mm) and the fused method 147 (3.0 mm): for roses
+# the fused method; litchi keeps the multi-camera matcher (the fusion was not measured there).
 DEFAULT_METHOD: Mapping[str, tuple[str, str]] = {
-    "rose": ("epipolar", "multi"),
+    "rose": ("epipolar", FUSED),
     "litchi": ("epipolar", "multi"),
 }
 
@@ -275,7 +284,10 @@ def resolve_method(crop: str, method: str | None, n_cameras: int = 2) -> str:
     if crop not in SEGMENTERS:
         raise VisionError(f"unknown crop {crop!r} (choose from: {', '.join(SEGMENTERS)})")
     m = DEFAULT_METHOD[crop][0 if n_cameras <= 2 else 1] if method is None else method
-    get_matcher(m)  # raises with the valid names
+    if m not in METHODS:
+        raise VisionError(f"unknown matching method {m!r} (choose from: {', '.join(METHODS)})")
+    if m == FUSED and n_cameras < 3:
+        raise VisionError(f"method {FUSED!r} needs three or more cameras, got {n_cameras}")
     return m
 
 
@@ -292,7 +304,8 @@ def run_pipeline(
         images: One BGR uint8 image (H, W, 3) per camera, in rig order.
         rig: The calibrated cameras.
         crop: "rose" or "litchi" (selects the segmentation).
-        method: "epipolar", "ncc" or "multi"; None takes the crop's measured default.
+        method: "epipolar", "ncc", "multi" or "fused" (3+ cameras); None takes the crop's
+            measured default.
         params: Post-triangulation checks.
     """
     p = params or PipelineParams()
@@ -305,12 +318,6 @@ def run_pipeline(
         max_border_frac=max_border if p.max_border_frac is None else p.max_border_frac,
         fit_cut=fit_cut if p.fit_cut is None else p.fit_cut,
     )
-    split_merged = SPLIT_MERGED[crop] if p.split_merged is None else p.split_merged
-    min_size = MIN_SIZE_M[crop] if p.min_size_m is None else p.min_size_m
-    # with the cut-bloom fit, the border check applies only to targets the fit cannot centre
-    p_check = replace(p, max_border_frac=np.inf) if p.fit_cut else p
-    # with the ends giving the disparity, the alignment only measures the agreement: coarser
-    align = AlignParams(edges=True, step_px=0.5) if p.edges else AlignParams(edges=False)
     if len(rig) < 2:
         raise VisionError("localize needs a rig of at least two cameras")
     rig.check_images(images)
@@ -321,7 +328,60 @@ def run_pipeline(
         seg_fn = SEGMENTERS[crop]
         segs = tuple(seg_fn(img) for img in images)
     t1 = time.perf_counter()
-    matches = tuple(get_matcher(m)(rig, segs, images))
+    localize = _fused if m == FUSED else partial(_localize, method=m)
+    targets, matches, match_s = localize(images, rig, segs, crop, p=p)
+    t2, t3 = t1 + match_s, time.perf_counter()
+    timing = {
+        "segment": (t1 - t0) * 1e3,
+        "match": (t2 - t1) * 1e3,
+        "triangulate": (t3 - t2) * 1e3,
+        "total": (t3 - t0) * 1e3,
+    }
+    return Localization(tuple(targets), segs, matches, timing, m)
+
+
+def _fused(
+    images: Sequence[U8Array],
+    rig: Rig,
+    segs: Sequence[Segmentation],
+    crop: str,
+    p: PipelineParams,
+) -> tuple[list[Target], tuple[Match, ...], float]:
+    """The `FUSED` method: the stereo pipeline on each of the rig's nearest pairs and the
+    multi-camera matcher on all the cameras, their targets fused (`vision.fuse`)."""
+    sources: list[list[Target]] = []
+    matches: list[Match] = []
+    match_s = 0.0
+    for pair in stereo_pairs(rig):
+        views = ([images[c] for c in pair], rig.subset(pair), [segs[c] for c in pair])
+        ts, ms, dt = _localize(*views, crop, "epipolar", p)
+        match_s += dt
+        sources.append([replace(t, cameras=tuple(pair[c] for c in t.cameras)) for t in ts])
+        matches += [replace(mt, cameras=tuple(pair[c] for c in mt.cameras)) for mt in ms]
+    ts, ms, dt = _localize(images, rig, segs, crop, "multi", p)
+    sources.append(ts)
+    fused = [Target(f.position, f.cameras, f.pixels, f.rms_px) for f in fuse_targets(rig, sources)]
+    return fused, (*matches, *ms), match_s + dt
+
+
+def _localize(
+    images: Sequence[U8Array],
+    rig: Rig,
+    segs: Sequence[Segmentation],
+    crop: str,
+    method: str,
+    p: PipelineParams,
+) -> tuple[list[Target], tuple[Match, ...], float]:
+    """Match the segmented views with a method and triangulate: the targets, the matches and
+    the matching's wall time [s] (the rest is triangulation and checks)."""
+    t1 = time.perf_counter()
+    split_merged = SPLIT_MERGED[crop] if p.split_merged is None else p.split_merged
+    min_size = MIN_SIZE_M[crop] if p.min_size_m is None else p.min_size_m
+    # with the cut-bloom fit, the border check applies only to targets the fit cannot centre
+    p_check = replace(p, max_border_frac=np.inf) if p.fit_cut else p
+    # with the ends giving the disparity, the alignment only measures the agreement: coarser
+    align = AlignParams(edges=True, step_px=0.5) if p.edges else AlignParams(edges=False)
+    matches = tuple(get_matcher(method)(rig, segs, images))
     if p.align:
         # with the ends, the images let an occluder's end be told from the bloom's own
         views = images if p.edges else None
@@ -410,14 +470,7 @@ def run_pipeline(
     behind = CENTRE_BEHIND_M[crop] if p.centre_behind_m is None else p.centre_behind_m
     if behind:
         targets = [moved_back(t, rig, behind) for t in targets]
-    t3 = time.perf_counter()
-    timing = {
-        "segment": (t1 - t0) * 1e3,
-        "match": (t2 - t1) * 1e3,
-        "triangulate": (t3 - t2) * 1e3,
-        "total": (t3 - t0) * 1e3,
-    }
-    return Localization(tuple(targets), segs, matches, timing, m)
+    return targets, matches, t2 - t1
 
 
 def moved_back(t: Target, rig: Rig, distance_m: float) -> Target:
@@ -951,7 +1004,8 @@ def localize(
         images: One BGR uint8 image (H, W, 3) per camera, in rig order.
         rig: The calibrated cameras (n >= 2).
         crop: "rose" (a target per bloom) or "litchi" (a target per fruit).
-        method: "epipolar", "ncc" or "multi"; None takes the crop's measured default.
+        method: "epipolar", "ncc", "multi" or "fused" (3+ cameras); None takes the crop's
+            measured default.
     """
     return list(run_pipeline(images, rig, crop, method).targets)
 

@@ -13,8 +13,10 @@ from typing import Any
 
 from sim.commands.scene import add_scenario_arguments
 
+# vision.pipeline.METHODS, spelled out: the parser is built without importing OpenCV
+METHODS = ("epipolar", "ncc", "multi", "fused")
+
 CROPS = ("rose", "litchi")
-METHODS = ("epipolar", "ncc", "multi")
 
 
 def register(subparsers: Any) -> None:
@@ -27,7 +29,12 @@ def register(subparsers: Any) -> None:
     p.add_argument("--rig", type=Path, required=True, help="rig.json")
     p.add_argument("--images", type=Path, nargs="+", required=True, help="one image per camera")
     p.add_argument("--crop", choices=CROPS, required=True)
-    p.add_argument("--method", choices=METHODS, default=None, help="matcher (default per crop)")
+    p.add_argument(
+        "--method",
+        choices=METHODS,
+        default=None,
+        help="matching method (default per crop and camera count; fused needs 3+ cameras)",
+    )
     p.add_argument("--json", type=Path, required=True, help="output JSON")
     p.add_argument("--overlay", type=Path, default=None, help="write annotated images here")
     p.set_defaults(run=run_localize)

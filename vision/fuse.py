@@ -1,0 +1,109 @@
+"""Targets of several sources (stereo pairs of a rig, the multi-camera matcher) fused into one set.
+
+A rig of three or more cameras holds pairs that each see blooms the others do not (a leaf hides
+a bloom from one layer of cameras, not from the other), and the stereo pipeline of a pair places
+a bloom better than the multi-camera matcher does. Fusing keeps every bloom any source found:
+targets of different sources within `FUSE_M` of each other are one bloom; where two such groups
+lie on the same rays (within `CONFLICT_PX` in two or more cameras) at different depths, one of
+them is a wrong match, and the one fewer sources found is dropped.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from scipy.cluster.hierarchy import DisjointSet
+
+from vision.camera import FloatArray, Rig
+
+# Targets of different sources this close are one bloom [m]: half the smallest bloom's
+# diameter, well under the blooms' spacing.
+FUSE_M = 0.02
+# Two groups whose targets project this close in two or more cameras lie on the same rays [px].
+CONFLICT_PX = 12.0
+
+
+class Located(Protocol):
+    """What fusing reads of a target (`vision.pipeline.Target`)."""
+
+    @property
+    def position(self) -> FloatArray: ...
+    @property
+    def cameras(self) -> tuple[int, ...]: ...
+    @property
+    def pixels(self) -> FloatArray: ...
+
+
+@dataclass(frozen=True)
+class Fused:
+    """One fused bloom: position (3,) [m], its cameras, its pixels (n, 2) in them [px], and the
+    RMS distance of its members' pixels to the position's projections [px]."""
+
+    position: FloatArray
+    cameras: tuple[int, ...]
+    pixels: FloatArray
+    rms_px: float
+
+
+def stereo_pairs(rig: Rig) -> list[tuple[int, int]]:
+    """The rig's nearest camera pairs, nearest first, until every camera is in one."""
+    centres = np.array([c.centre for c in rig.cameras])
+    pairs = sorted(
+        itertools.combinations(range(len(centres)), 2),
+        key=lambda ij: (float(np.linalg.norm(centres[ij[0]] - centres[ij[1]])), ij),
+    )
+    covered: set[int] = set()
+    out = []
+    for i, j in pairs:
+        if i not in covered or j not in covered:
+            out.append((i, j))
+            covered |= {i, j}
+    return out
+
+
+def fuse_targets(
+    rig: Rig,
+    sources: Sequence[Sequence[Located]],
+    fuse_m: float = FUSE_M,
+    conflict_px: float = CONFLICT_PX,
+) -> list[Fused]:
+    """One target per bloom from targets of several sources (camera indices in `rig`).
+
+    A group's position is the mean of its members from every source but the last (the stereo
+    pairs, which place blooms better), or of the last's when it alone found the bloom; its
+    cameras are all its members' and its pixels the position's projections in them.
+    """
+    items = [(k, t) for k, ts in enumerate(sources) for t in ts]
+    if not items:
+        return []
+    X = np.array([t.position for _, t in items])
+    src = np.array([k for k, _ in items])
+    uv = np.stack([c.project(X) for c in rig.cameras])  # (cameras, items, 2)
+    groups = DisjointSet(range(len(items)))
+    near = np.linalg.norm(X[:, None] - X[None], axis=2) <= fuse_m
+    for a, b in zip(*np.nonzero(np.triu(near & (src[:, None] != src[None]), 1)), strict=True):
+        groups.merge(int(a), int(b))
+    members = [sorted(g) for g in groups.subsets()]
+    found_by = [len({int(src[a]) for a in g}) for g in members]
+    rays = (np.linalg.norm(uv[:, :, None] - uv[:, None, :], axis=3) <= conflict_px).sum(axis=0)
+    last = len(sources) - 1
+    out = []
+    for gi, g in enumerate(members):
+        rivals = [hi for hi, h in enumerate(members) if hi != gi and rays[np.ix_(g, h)].max() >= 2]
+        if any(found_by[hi] > found_by[gi] for hi in rivals):
+            continue
+        best = [a for a in g if src[a] != last] or g
+        pos = X[best].mean(axis=0)
+        cams = sorted({c for a in g for c in items[a][1].cameras})
+        pix = np.array([rig.cameras[c].project(pos[None])[0] for c in cams])
+        res = [
+            np.linalg.norm(rig.cameras[c].project(pos[None])[0] - uv_c)
+            for a in g
+            for c, uv_c in zip(items[a][1].cameras, items[a][1].pixels, strict=True)
+        ]
+        out.append(Fused(pos, tuple(cams), pix, float(np.sqrt(np.mean(np.square(res))))))
+    return out
