@@ -9,7 +9,7 @@ import pytest
 
 from sim.vision_score import score_scene
 from vision.camera import FloatArray, Rig, look_at
-from vision.fuse import fuse_targets, stereo_pairs
+from vision.fuse import along_rows, fuse_targets, stereo_pairs
 from vision.synthetic import line_rig
 
 
@@ -38,6 +38,21 @@ def test_stereo_pairs_are_the_nearest_cameras_until_each_is_in_one() -> None:
     assert stereo_pairs(_layers()) == [(0, 1), (2, 3)]
     assert stereo_pairs(line_rig(3)) == [(0, 1), (1, 2)]
     assert stereo_pairs(line_rig(2)) == [(0, 1)]
+
+
+def test_a_bloom_is_placed_by_the_pairs_along_the_image_rows_when_they_found_it() -> None:
+    rig = _layers()
+    assert along_rows(rig, (0, 1)) and along_rows(rig, (2, 3))
+    assert not along_rows(rig, (0, 2)) and not along_rows(rig, (1, 3))
+    a = np.array([0.0, 0.8, 0.0])
+    dx = np.array([0.006, 0.0, 0.0])
+    rows, column, multi = [_seen_by(rig, a, (0, 1))], [_seen_by(rig, a + dx, (0, 2))], []
+    ranked = fuse_targets(rig, [rows, column, multi], rank=[0, 1, 2])
+    assert len(ranked) == 1
+    np.testing.assert_allclose(ranked[0].position, a, atol=1e-9)
+    np.testing.assert_allclose(fuse_targets(rig, [rows, column, multi])[0].position, a + dx / 2)
+    with pytest.raises(ValueError, match="ranks"):
+        fuse_targets(rig, [rows, column, multi], rank=[0, 1])
 
 
 def test_fusing_keeps_each_bloom_once_and_every_bloom_any_source_found() -> None:

@@ -65,17 +65,28 @@ def stereo_pairs(rig: Rig) -> list[tuple[int, int]]:
     return out
 
 
+def along_rows(rig: Rig, pair: tuple[int, int], max_angle_deg: float = 30.0) -> bool:
+    """Whether a pair's baseline runs within `max_angle_deg` of its first camera's image rows
+    (epipolar lines across a side-on bloom's long axis, where its silhouette ends are sharpest)."""
+    i, j = pair
+    cam = rig.cameras[i]
+    b = cam.R @ (rig.cameras[j].centre - cam.centre)
+    return bool(abs(b[0]) >= np.cos(np.deg2rad(max_angle_deg)) * np.hypot(b[0], b[1]))
+
+
 def fuse_targets(
     rig: Rig,
     sources: Sequence[Sequence[Located]],
+    rank: Sequence[int] | None = None,
     fuse_m: float = FUSE_M,
     conflict_px: float = CONFLICT_PX,
 ) -> list[Fused]:
     """One target per bloom from targets of several sources (camera indices in `rig`).
 
-    A group's position is the mean of its members from every source but the last (the stereo
-    pairs, which place blooms better), or of the last's when it alone found the bloom; its
-    cameras are all its members' and its pixels the position's projections in them.
+    A group's position is the mean of its members from the sources of the best (lowest) `rank`
+    among them (default: every source 0 but the last, 1: the stereo pairs place blooms better
+    than the multi-camera matcher); its cameras are all its members' and its pixels the
+    position's projections in them.
     """
     items = [(k, t) for k, ts in enumerate(sources) for t in ts]
     if not items:
@@ -90,14 +101,16 @@ def fuse_targets(
     members = [sorted(g) for g in groups.subsets()]
     found_by = [len({int(src[a]) for a in g}) for g in members]
     rays = (np.linalg.norm(uv[:, :, None] - uv[:, None, :], axis=3) <= conflict_px).sum(axis=0)
-    last = len(sources) - 1
+    ranks = np.array([0] * (len(sources) - 1) + [1] if rank is None else list(rank), dtype=int)
+    if len(ranks) != len(sources):
+        raise ValueError(f"{len(ranks)} ranks for {len(sources)} sources")
     out = []
     for gi, g in enumerate(members):
         rivals = [hi for hi, h in enumerate(members) if hi != gi and rays[np.ix_(g, h)].max() >= 2]
         if any(found_by[hi] > found_by[gi] for hi in rivals):
             continue
-        best = [a for a in g if src[a] != last] or g
-        pos = X[best].mean(axis=0)
+        top = min(int(ranks[src[a]]) for a in g)
+        pos = X[[a for a in g if ranks[src[a]] == top]].mean(axis=0)
         cams = sorted({c for a in g for c in items[a][1].cameras})
         pix = np.array([rig.cameras[c].project(pos[None])[0] for c in cams])
         res = [

@@ -18,7 +18,7 @@ import numpy as np
 
 from vision.camera import Camera, FloatArray, Rig
 from vision.errors import VisionError
-from vision.fuse import fuse_targets, stereo_pairs
+from vision.fuse import along_rows, fuse_targets, stereo_pairs
 from vision.match import (
     MATCHERS,
     AlignParams,
@@ -49,10 +49,10 @@ FUSED = "fused"
 METHODS = (*MATCHERS, FUSED)
 # The default method per crop, for a stereo pair and for three or more cameras: the best as
 # measured on rendered scenes (recall, precision, 3D error; docs/vision.md,
-# scripts/bench_vision.py). On pairs the epipolar matcher leads. With 4 cameras (rose_multicam
-# 0-15) the multi-camera matcher alone found 121 of the 153 blooms that two cameras see (3.71 mm),
-# the stereo pair of the top layer 116 (2.95 mm) and the fused method 147 (3.0 mm): for roses
-# the fused method; litchi keeps the multi-camera matcher (the fusion was not measured there).
+# scripts/bench_vision.py). On pairs the epipolar matcher leads. With 4 cameras (rose_multicam,
+# seeds 32-47 held out) the multi-camera matcher alone found 128 of the 150 blooms that two
+# cameras see (5.85 mm), the stereo pair of the top layer 110 and the fused method 145 (3.38 mm):
+# for roses the fused method; litchi keeps the multi-camera matcher (fusion not measured there).
 DEFAULT_METHOD: Mapping[str, tuple[str, str]] = {
     "rose": ("epipolar", FUSED),
     "litchi": ("epipolar", "multi"),
@@ -352,7 +352,8 @@ def _fused(
     sources: list[list[Target]] = []
     matches: list[Match] = []
     match_s = 0.0
-    for pair in stereo_pairs(rig):
+    pairs = stereo_pairs(rig)
+    for pair in pairs:
         views = ([images[c] for c in pair], rig.subset(pair), [segs[c] for c in pair])
         ts, ms, dt = _localize(*views, crop, "epipolar", p)
         match_s += dt
@@ -360,7 +361,12 @@ def _fused(
         matches += [replace(mt, cameras=tuple(pair[c] for c in mt.cameras)) for mt in ms]
     ts, ms, dt = _localize(images, rig, segs, crop, "multi", p)
     sources.append(ts)
-    fused = [Target(f.position, f.cameras, f.pixels, f.rms_px) for f in fuse_targets(rig, sources)]
+    # a bloom's place from the pairs along the image rows when they found it (a rose head is
+    # wider than tall), else from the other pairs, else from the multi-camera matcher
+    rank = [0 if along_rows(rig, pair) else 1 for pair in pairs] + [2]
+    fused = [
+        Target(f.position, f.cameras, f.pixels, f.rms_px) for f in fuse_targets(rig, sources, rank)
+    ]
     return fused, (*matches, *ms), match_s + dt
 
 
