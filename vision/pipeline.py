@@ -49,13 +49,14 @@ FUSED = "fused"
 METHODS = (*MATCHERS, FUSED)
 # The default method per crop, for a stereo pair and for three or more cameras: the best as
 # measured on rendered scenes (recall, precision, 3D error; docs/vision.md,
-# scripts/bench_vision.py). On pairs the epipolar matcher leads. With 4 cameras (rose_multicam,
-# seeds 32-47 held out) the multi-camera matcher alone found 128 of the 150 blooms that two
-# cameras see (5.85 mm), the stereo pair of the top layer 110 and the fused method 145 (3.38 mm):
-# for roses the fused method; litchi keeps the multi-camera matcher (fusion not measured there).
+# scripts/bench_vision.py). On pairs the epipolar matcher leads. For 3+ cameras the fused method:
+# on held-out rose_multicam seeds 32-47 (4 cameras) the multi-camera matcher alone found 128 of
+# the 150 blooms that two cameras see (5.85 mm), the stereo pair of the top layer 110, the fused
+# method 145 (3.38 mm); on litchi_multicam 16-31 89 of 90 clusters against 77, at 93.3 against
+# 96.5 % precision (harvest 54 against 53 of 60 on seeds 0-9).
 DEFAULT_METHOD: Mapping[str, tuple[str, str]] = {
     "rose": ("epipolar", FUSED),
-    "litchi": ("epipolar", "multi"),
+    "litchi": ("epipolar", FUSED),
 }
 
 
