@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pytest
 
 from sim.vision_score import score_scene
-from vision.camera import FloatArray, Rig, look_at
+from vision.camera import Rig, look_at
 from vision.fuse import along_rows, fuse_targets, stereo_pairs
 from vision.synthetic import line_rig
+from vision.target import Target
 
 
 def _layers() -> Rig:
@@ -22,16 +21,9 @@ def _layers() -> Rig:
     )
 
 
-@dataclass(frozen=True)
-class _T:
-    position: FloatArray
-    cameras: tuple[int, ...]
-    pixels: FloatArray
-
-
-def _seen_by(rig: Rig, X: np.ndarray, cams: tuple[int, ...]) -> _T:
+def _seen_by(rig: Rig, X: np.ndarray, cams: tuple[int, ...]) -> Target:
     pix = np.array([rig.cameras[c].project(X[None])[0] for c in cams])
-    return _T(np.asarray(X, float), cams, pix)
+    return Target(np.asarray(X, float), cams, pix, 0.0)
 
 
 def test_stereo_pairs_are_the_nearest_cameras_until_each_is_in_one() -> None:
@@ -69,7 +61,7 @@ def test_fusing_keeps_each_bloom_once_and_every_bloom_any_source_found() -> None
     near_a = fused[int(np.argmin(np.linalg.norm(pos - a, axis=1)))]
     np.testing.assert_allclose(near_a.position, a, atol=1e-9)
     assert near_a.cameras == (0, 1, 2, 3)
-    assert near_a.rms_px > 0
+    assert near_a.reprojection_error_px > 0
     # b (one pair only) and c (the multi-camera matcher only) are kept where they were found
     assert np.linalg.norm(pos - b, axis=1).min() < 1e-9
     assert np.linalg.norm(pos - c, axis=1).min() < 1e-9

@@ -12,41 +12,18 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 from scipy.cluster.hierarchy import DisjointSet
 
-from vision.camera import FloatArray, Rig
+from vision.camera import Rig
+from vision.target import Target
 
 # Targets of different sources this close are one bloom [m]: half the smallest bloom's
 # diameter, well under the blooms' spacing.
 FUSE_M = 0.02
 # Two groups whose targets project this close in two or more cameras lie on the same rays [px].
 CONFLICT_PX = 12.0
-
-
-class Located(Protocol):
-    """What fusing reads of a target (`vision.pipeline.Target`)."""
-
-    @property
-    def position(self) -> FloatArray: ...
-    @property
-    def cameras(self) -> tuple[int, ...]: ...
-    @property
-    def pixels(self) -> FloatArray: ...
-
-
-@dataclass(frozen=True)
-class Fused:
-    """One fused bloom: position (3,) [m], its cameras, its pixels (n, 2) in them [px], and the
-    RMS distance of its members' pixels to the position's projections [px]."""
-
-    position: FloatArray
-    cameras: tuple[int, ...]
-    pixels: FloatArray
-    rms_px: float
 
 
 def stereo_pairs(rig: Rig) -> list[tuple[int, int]]:
@@ -76,17 +53,18 @@ def along_rows(rig: Rig, pair: tuple[int, int], max_angle_deg: float = 30.0) -> 
 
 def fuse_targets(
     rig: Rig,
-    sources: Sequence[Sequence[Located]],
+    sources: Sequence[Sequence[Target]],
     rank: Sequence[int] | None = None,
     fuse_m: float = FUSE_M,
     conflict_px: float = CONFLICT_PX,
-) -> list[Fused]:
+) -> list[Target]:
     """One target per bloom from targets of several sources (camera indices in `rig`).
 
     A group's position is the mean of its members from the sources of the best (lowest) `rank`
     among them (default: every source 0 but the last, 1: the stereo pairs place blooms better
     than the multi-camera matcher); its cameras are all its members' and its pixels the
-    position's projections in them.
+    position's projections in them, its reprojection error the RMS distance of its members'
+    pixels to those projections.
     """
     items = [(k, t) for k, ts in enumerate(sources) for t in ts]
     if not items:
@@ -112,11 +90,12 @@ def fuse_targets(
         top = min(int(ranks[src[a]]) for a in g)
         pos = X[[a for a in g if ranks[src[a]] == top]].mean(axis=0)
         cams = sorted({c for a in g for c in items[a][1].cameras})
-        pix = np.array([rig.cameras[c].project(pos[None])[0] for c in cams])
+        proj = {c: rig.cameras[c].project(pos[None])[0] for c in cams}
         res = [
-            np.linalg.norm(rig.cameras[c].project(pos[None])[0] - uv_c)
+            np.linalg.norm(proj[c] - uv_c)
             for a in g
             for c, uv_c in zip(items[a][1].cameras, items[a][1].pixels, strict=True)
         ]
-        out.append(Fused(pos, tuple(cams), pix, float(np.sqrt(np.mean(np.square(res))))))
+        pix = np.array([proj[c] for c in cams])
+        out.append(Target(pos, tuple(cams), pix, float(np.sqrt(np.mean(np.square(res))))))
     return out

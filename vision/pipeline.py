@@ -41,6 +41,7 @@ from vision.segment import (
     split_in_two,
 )
 from vision.shape import BloomFit, BloomFitParams, fit_bloom
+from vision.target import Target
 from vision.triangulate import Triangulation, triangulate_many
 
 # The method that fuses the stereo pipeline of the rig's nearest pairs with the multi-camera
@@ -58,43 +59,6 @@ DEFAULT_METHOD: Mapping[str, tuple[str, str]] = {
     "rose": ("epipolar", FUSED),
     "litchi": ("epipolar", FUSED),
 }
-
-
-@dataclass(frozen=True)
-class Target:
-    """One localised bloom (rose) or fruit (litchi).
-
-    Attributes:
-        position: (3,) position in the world frame [m].
-        cameras: Indices (rig order) of the cameras that matched it.
-        pixels: (n, 2) its pixel in each of those cameras [px].
-        reprojection_error_px: RMS reprojection error over those cameras [px].
-    """
-
-    position: FloatArray
-    cameras: tuple[int, ...]
-    pixels: FloatArray
-    reprojection_error_px: float
-
-    def __post_init__(self) -> None:
-        pos = np.asarray(self.position, dtype=np.float64).reshape(3)
-        pix = np.asarray(self.pixels, dtype=np.float64).reshape(-1, 2)
-        if pix.shape[0] != len(self.cameras):
-            raise VisionError(f"target: {pix.shape[0]} pixel(s) for {len(self.cameras)} camera(s)")
-        pos.flags.writeable = False
-        pix.flags.writeable = False
-        object.__setattr__(self, "position", pos)
-        object.__setattr__(self, "pixels", pix)
-        object.__setattr__(self, "cameras", tuple(int(c) for c in self.cameras))
-
-    def to_dict(self) -> dict[str, Any]:
-        """The localisation-answer record (DESIGN.md)."""
-        return {
-            "position": [round(float(x), 6) for x in self.position],
-            "cameras": list(self.cameras),
-            "pixels": [[round(float(u), 3), round(float(v), 3)] for u, v in self.pixels],
-            "reprojection_error_px": round(float(self.reprojection_error_px), 4),
-        }
 
 
 # Silhouette agreement needed to keep a match, per crop. Litchi clusters are alike discs on the
@@ -365,10 +329,7 @@ def _fused(
     # a bloom's place from the pairs along the image rows when they found it (a rose head is
     # wider than tall), else from the other pairs, else from the multi-camera matcher
     rank = [0 if along_rows(rig, pair) else 1 for pair in pairs] + [2]
-    fused = [
-        Target(f.position, f.cameras, f.pixels, f.rms_px) for f in fuse_targets(rig, sources, rank)
-    ]
-    return fused, (*matches, *ms), match_s + dt
+    return fuse_targets(rig, sources, rank), (*matches, *ms), match_s + dt
 
 
 def _localize(
