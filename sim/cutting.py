@@ -60,8 +60,9 @@ class Cutter:
         self.jaw_qpos = np.array([model.jnt_qposadr[model.joint(j).id] for j in JAW_JOINTS])
         arm_bodies = [b for b in range(model.nbody) if model.body(b).name.startswith(ARM_PREFIX)]
         self.arm_geom = np.isin(model.geom_bodyid, arm_bodies)
+        # the plant body and the canes it holds (`sim.scene._add_plant`)
         plant = model.body("plant").id
-        self.plant_geom = model.geom_bodyid == plant
+        self.plant_geom = model.body_rootid[model.geom_bodyid] == plant
         self.leaf_geom = self.plant_geom & (model.geom_contype == LEAF_BIT)
         self.bloom_of_geom = np.full(model.ngeom, -1)
         self.stub_of_geom = np.full(model.ngeom, -1)

@@ -50,6 +50,10 @@ class PlantConfig(_Section):
         bloom_radius_m: Range of bloom radii (rose) or single-fruit radii (litchi) [m].
         fruits_per_cluster: Range of fruit per litchi cluster (ignored for roses).
         min_spacing_m: Smallest distance between two bloom centres [m].
+        cane_stiffness_nm_per_rad: How a rose cane resists being pushed aside: each cane, with
+            its laterals, leaves and bloom stems, bends about its root on a spring of this
+            stiffness [N m/rad]. 0: the whole shrub is one fixed body. Ignored for litchi (a
+            tree's branches are fixed).
     """
 
     blooms: int = Field(10, ge=1, le=200)
@@ -61,6 +65,7 @@ class PlantConfig(_Section):
     bloom_radius_m: Range = (0.026, 0.036)
     fruits_per_cluster: tuple[int, int] = (3, 6)
     min_spacing_m: float = Field(0.09, ge=0.0, le=0.5)
+    cane_stiffness_nm_per_rad: float = Field(0.0, ge=0.0, le=1e4)
 
     @model_validator(mode="after")
     def _ranges(self) -> PlantConfig:

@@ -54,6 +54,8 @@ WORLD_BIT, ARM_BIT, BLOOM_BIT, LEAF_BIT, STEM_BIT = 1, 2, 4, 8, 16
 # Plant stems thinner than this are flexible shoots, thicker ones rigid canes and branches [m].
 SHOOT_RADIUS_M = 0.004
 _WELD_SOLREF = (0.005, 1.0)  # stiff stem: a 100 g cluster sags < 1 mm
+# A cane's root damping per unit of its stiffness [s]: a pushed cane settles in a few swings.
+CANE_DAMPING_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -88,7 +90,35 @@ class Scene:
 
     def compile(self) -> mujoco.MjModel:
         """Compile the scene into a MuJoCo model."""
-        return mujoco.MjModel.from_xml_string(self.to_xml(), self.root.get_assets())
+        model = mujoco.MjModel.from_xml_string(self.to_xml(), self.root.get_assets())
+        balance_canes(model)
+        return model
+
+
+def balance_canes(model: mujoco.MjModel) -> None:
+    """Pre-load each cane's root spring by the weight of the units welded to it, so that the
+    shrub as generated is at rest (the canes themselves are weightless, `_add_plant`).
+
+    A ball joint's spring pulls towards `qpos_spring`, the built pose unless changed here; the
+    units' weight would otherwise bend a cane a few mrad before the cameras look.
+    """
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    for j in range(model.njnt):
+        if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_BALL or model.jnt_stiffness[j] <= 0:
+            continue
+        cane = model.jnt_bodyid[j]
+        torque = np.zeros(3)
+        for e in range(model.neq):
+            if model.eq_type[e] == mujoco.mjtEq.mjEQ_WELD and model.eq_obj1id[e] == cane:
+                unit = model.eq_obj2id[e]
+                arm = data.xipos[unit] - data.xanchor[j]
+                torque += np.cross(arm, model.body_subtreemass[unit] * model.opt.gravity)
+        # a spring rest pose turned by -torque / k balances it (cane frame = world frame here)
+        quat = np.array([1.0, 0.0, 0.0, 0.0])
+        mujoco.mju_quatIntegrate(quat, -torque / model.jnt_stiffness[j], 1.0)
+        adr = model.jnt_qposadr[j]
+        model.qpos_spring[adr : adr + 4] = quat
 
 
 def _add_defaults(root: mjcf.RootElement) -> None:
@@ -236,23 +266,50 @@ def _add_overview_camera(root: mjcf.RootElement, plant: PlantSpec) -> None:
     )
 
 
-def _geom_attrs(g: GeomSpec) -> dict[str, object]:
-    """MJCF attributes of a plant geom: type, size, colour and placement."""
+def _geom_attrs(g: GeomSpec, origin: np.ndarray | None = None) -> dict[str, object]:
+    """MJCF attributes of a geom: type, size, colour and placement (relative to `origin`, the
+    position of the plant body that holds it, when given)."""
     attrs: dict[str, object] = {"type": g.type, "size": list(g.size), "rgba": list(g.rgba)}
+    o = np.zeros(3) if origin is None else origin
     if g.fromto is not None:
-        attrs["fromto"] = list(g.fromto)
+        attrs["fromto"] = [float(x) for x in np.asarray(g.fromto) - np.tile(o, 2)]
     else:
-        attrs["pos"], attrs["quat"] = list(g.pos), list(g.quat)
+        attrs["pos"], attrs["quat"] = [float(x) for x in np.asarray(g.pos) - o], list(g.quat)
     return attrs
 
 
-def _add_plant(root: mjcf.RootElement, plant: PlantSpec) -> tuple[tuple[str, ...], tuple[str, ...]]:
+def _plant_body(part: int) -> str:
+    """The name of the plant body holding part `part` (`GeomSpec.part`)."""
+    return "plant" if part == 0 else f"cane_{part}"
+
+
+def _add_plant(
+    root: mjcf.RootElement, plant: PlantSpec, cane_stiffness: float
+) -> tuple[tuple[str, ...], tuple[str, ...]]:
     body = root.worldbody.add("body", name="plant")
+    flexible = cane_stiffness > 0 and len(plant.canes) > 0
+    holders = [body]
+    origins = [np.zeros(3)]
+    if flexible:
+        for k, origin in enumerate(plant.canes, start=1):
+            # Weightless (gravcomp): the shrub stands as built, so the cameras see the scene
+            # the plant was generated as; only what pushes a cane (the arm) bends it.
+            cane = body.add("body", name=_plant_body(k), pos=list(origin), gravcomp=1.0)
+            cane.add(
+                "joint",
+                name=f"{_plant_body(k)}_root",
+                type="ball",
+                stiffness=cane_stiffness,
+                damping=CANE_DAMPING_S * cane_stiffness,
+            )
+            holders.append(cane)
+            origins.append(np.asarray(origin, float))
     for i, g in enumerate(plant.geoms):
-        attrs = _geom_attrs(g)
+        part = g.part if flexible else 0
+        attrs = _geom_attrs(g, origins[part])
         thin = g.size[0] < SHOOT_RADIUS_M
         dclass = "leaf" if g.role == "leaf" else ("shoot" if thin else "stem")
-        body.add("geom", name=f"{g.role}_{i}", dclass=dclass, **attrs)
+        holders[part].add("geom", name=f"{g.role}_{i}", dclass=dclass, **attrs)
     bodies, welds = [], []
     for bloom in plant.blooms:
         bodies.append(_add_bloom(root, bloom))
@@ -262,7 +319,7 @@ def _add_plant(root: mjcf.RootElement, plant: PlantSpec) -> tuple[tuple[str, ...
         root.equality.add(
             "weld",
             name=weld,
-            body1="plant",
+            body1=_plant_body(bloom.part if flexible else 0),
             body2=bloom.id,
             anchor=list(bloom.cut_point),
             solref=list(_WELD_SOLREF),
@@ -339,7 +396,7 @@ def build_scene(scenario: Scenario, seed: int) -> Scene:
 
     rig = _add_rig(root, scenario.cameras)
     _add_overview_camera(root, plant)
-    bodies, welds = _add_plant(root, plant)
+    bodies, welds = _add_plant(root, plant, scenario.plant.cane_stiffness_nm_per_rad)
     return Scene(
         root=root,
         scenario=scenario,

@@ -11,6 +11,7 @@ the rest of the stem to the plant. Everything is a pure function of (PlantConfig
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -185,8 +186,11 @@ def build_rose(cfg: PlantConfig, rng: np.random.Generator) -> PlantSpec:
 
     top = cfg.bloom_height_m[1]
     canes: list[np.ndarray] = []
+    cane_part: list[int] = []  # of each polyline in `canes`: its cane's part (1-based)
+    roots: list[tuple[float, float, float]] = []
     n_canes = int(rng.integers(5, 9))
     for i in range(n_canes):
+        part = i + 1
         az = 2.0 * np.pi * (i + rng.uniform(-0.3, 0.3)) / n_canes
         outward = np.array([np.cos(az), np.sin(az), 0.0])
         start = base + 0.03 * outward + np.array([0.0, 0.0, -0.02])
@@ -198,9 +202,11 @@ def build_rose(cfg: PlantConfig, rng: np.random.Generator) -> PlantSpec:
         bend = 1.4 * spread / length * outward - np.array([0.0, 0.0, 0.25])
         pts = bent_polyline(rng, start, direction, length, 8, bend, 0.03)
         canes.append(pts)
+        cane_part.append(part)
+        roots.append(vec3(pts[0]))
         n_seg = len(pts) - 1
         for k, (a, b) in enumerate(itertools.pairwise(pts)):
-            geoms.append(capsule(a, b, 0.0062 - 0.0028 * k / n_seg, "stem", cane_rgba))
+            geoms.append(_on(capsule(a, b, 0.0062 - 0.0028 * k / n_seg, "stem", cane_rgba), part))
         # Laterals: side shoots from the upper half of the cane, outward and up.
         for _ in range(int(rng.integers(1, 4))):
             j = int(rng.integers(n_seg // 2, n_seg - 1))
@@ -216,56 +222,73 @@ def build_rose(cfg: PlantConfig, rng: np.random.Generator) -> PlantSpec:
                 0.05,
             )
             canes.append(lat)
+            cane_part.append(part)
             for a, b in itertools.pairwise(lat):
-                geoms.append(capsule(a, b, 0.0032, "stem", cane_rgba))
+                geoms.append(_on(capsule(a, b, 0.0032, "stem", cane_rgba), part))
 
     centres = sample_unit_centres(
         rng, base, cfg.blooms, cfg.bloom_height_m, cfg.canopy_radius_m, cfg.min_spacing_m
     )
     blooms: list[BloomSpec] = []
     stems: list[tuple[np.ndarray, np.ndarray]] = []
+    stem_part: list[int] = []
     for i, centre in enumerate(centres):
         bloom = _bloom(rng, i, centre, rng.uniform(*cfg.bloom_radius_m))
-        blooms.append(bloom)
         rot = Rotation.from_quat([*bloom.quat[1:], bloom.quat[0]])
         axis = rot.apply([0.0, 0.0, 1.0])
         cut = centre + rot.apply(bloom.cut_point)
         # The plant's stem begins where the bloom's stub ends, then bends down to a cane.
         p1 = cut - STUB_BELOW_CUT_M * axis
         p2 = p1 - rng.uniform(0.05, 0.09) * unit(axis + np.array([0.0, 0.0, 0.6]))
-        join, _ = min(
+        join, _, part = min(
             (
-                closest_point_on_polyline(c[c[:, 2] < p2[2] - 0.04], p2)
-                for c in canes
+                (*closest_point_on_polyline(c[c[:, 2] < p2[2] - 0.04], p2), cane_part[j])
+                for j, c in enumerate(canes)
                 if (c[:, 2] < p2[2] - 0.04).sum() >= 2
             ),
             key=lambda t: t[1],
-            default=(base + np.array([0.0, 0.0, 0.05]), 0.0),
+            default=(base + np.array([0.0, 0.0, 0.05]), 0.0, 0),
         )
-        geoms.append(capsule(p1, p2, bloom.stem_radius, "stem", stem_rgba))
-        geoms.append(capsule(p2, join, bloom.stem_radius * 1.3, "stem", stem_rgba))
+        blooms.append(dataclasses.replace(bloom, part=part))
+        geoms.append(_on(capsule(p1, p2, bloom.stem_radius, "stem", stem_rgba), part))
+        geoms.append(_on(capsule(p2, join, bloom.stem_radius * 1.3, "stem", stem_rgba), part))
         stems.append((p2, join))
+        stem_part.append(part)
 
     # Leaves: one or two right below each bloom, the rest spread along canes and peduncles.
     n_leaves = int(np.ceil(cfg.leaves / LEAFLETS_PER_LEAF))
     placed = 0
-    for (p2, join), bloom in zip(stems, blooms, strict=True):
+    for (p2, join), bloom, part in zip(stems, blooms, stem_part, strict=True):
         for frac in (0.15, 0.6):
             if placed >= n_leaves:
                 break
             out = unit(np.array(bloom.pos) - base) * np.array([1.0, 1.0, 0.0])
             d = unit(out + rng.normal(0.0, 0.8, 3) * np.array([1, 1, 0.3]))
-            geoms.extend(_compound_leaf(rng, p2 + frac * (join - p2), d, 1.0))
+            geoms.extend(_on(g, part) for g in _compound_leaf(rng, p2 + frac * (join - p2), d, 1.0))
             placed += 1
     segments = [(a, b) for c in canes for a, b in itertools.pairwise(c)] + stems
+    seg_part = [cane_part[j] for j, c in enumerate(canes) for _ in range(len(c) - 1)] + stem_part
     lengths = np.array([np.linalg.norm(b - a) for a, b in segments])
     while placed < n_leaves:
-        a, b = segments[int(rng.choice(len(segments), p=lengths / lengths.sum()))]
+        k = int(rng.choice(len(segments), p=lengths / lengths.sum()))
+        a, b = segments[k]
         attach = a + rng.uniform(0.0, 1.0) * (b - a)
         out = (attach - base) * np.array([1.0, 1.0, 0.0])
         out = unit(out) if np.linalg.norm(out) > 1e-3 else unit(rng.normal(0, 1, 3) * [1, 1, 0])
         d = unit(out + np.array([0.0, 0.0, rng.uniform(-0.1, 0.6)]) + rng.normal(0.0, 0.5, 3))
-        geoms.extend(_compound_leaf(rng, attach, d, rng.uniform(0.85, 1.2)))
+        leaf_geoms = _compound_leaf(rng, attach, d, rng.uniform(0.85, 1.2))
+        geoms.extend(_on(g, seg_part[k]) for g in leaf_geoms)
         placed += 1
 
-    return PlantSpec(crop="rose", base=vec3(base), geoms=tuple(geoms), blooms=tuple(blooms))
+    return PlantSpec(
+        crop="rose",
+        base=vec3(base),
+        geoms=tuple(geoms),
+        blooms=tuple(blooms),
+        canes=tuple(roots),
+    )
+
+
+def _on(g: GeomSpec, part: int) -> GeomSpec:
+    """The geom held by plant body `part` (`GeomSpec.part`)."""
+    return dataclasses.replace(g, part=part)

@@ -26,6 +26,8 @@ class GeomSpec:
         pos: Position in the body frame [m] (ignored when `fromto` is set).
         quat: Orientation (w, x, y, z) in the body frame.
         fromto: Segment end points (6,) in the body frame [m], for capsules and cylinders.
+        part: Of a plant geom, the plant body that holds it: 0 the fixed crown, k >= 1 the
+            k-th cane (`PlantSpec.canes`); ignored in a unit's geoms.
     """
 
     type: str
@@ -35,6 +37,7 @@ class GeomSpec:
     pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
     quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     fromto: tuple[float, ...] | None = None
+    part: int = 0
 
 
 @dataclass(frozen=True)
@@ -52,6 +55,7 @@ class BloomSpec:
         stem_radius: Radius of the stem at the cut point [m].
         radius: Radius of the bloom (a cluster's bounding radius) [m].
         fruit_centres: Centres of the single fruit in the body frame (litchi; empty for roses) [m].
+        part: The plant body its stem grows from (`GeomSpec.part`), which the unit is welded to.
     """
 
     id: str
@@ -63,17 +67,26 @@ class BloomSpec:
     stem_radius: float
     radius: float
     fruit_centres: tuple[tuple[float, float, float], ...] = ()
+    part: int = 0
 
 
 @dataclass(frozen=True)
 class PlantSpec:
-    """A whole plant: rigid stems and soft leaves (world frame) plus its harvestable units."""
+    """A whole plant: stems and soft leaves (world frame) plus its harvestable units.
+
+    Attributes:
+        canes: The root point (world frame) of each cane, in part order (part k is canes[k-1]):
+            a cane with its laterals, leaves and bloom stems is one body that bends about its
+            root on a spring (`PlantConfig.cane_stiffness_nm_per_rad`); everything of part 0
+            is fixed. Empty: the whole plant is one fixed body.
+    """
 
     crop: str
     base: tuple[float, float, float]
     geoms: tuple[GeomSpec, ...]
     blooms: tuple[BloomSpec, ...]
     notes: dict[str, float] = field(default_factory=dict)
+    canes: tuple[tuple[float, float, float], ...] = ()
 
 
 def as_tuple(v: np.ndarray | list[float], n: int | None = None) -> tuple[float, ...]:
