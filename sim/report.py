@@ -422,10 +422,20 @@ def write_plots(report: Report, out: Path) -> list[Path]:
             )  # fmt: skip
         if not numeric:
             ax.set_xticks(range(len(ticks)), ticks)
+        else:
+            values = sorted({float(g.value) for g in groups})
+            positive = [v for v in values if v > 0]
+            # a sweep over decades (stiffnesses, noise levels) reads on a log axis; 0 stays
+            # on the linear stretch below the smallest positive value
+            if values[0] >= 0 and positive and positive[-1] >= 20 * positive[0]:
+                ax.set_xscale("symlog", linthresh=positive[0])
+            if len(values) <= 8:
+                ax.set_xticks(values, [_num_text(v) for v in values])
+                ax.minorticks_off()
         ax.set_ylim(0, 1)
         ax.set_xlabel(key)
         ax.set_ylabel("harvest success (harvested / blooms)")
-        ax.set_title(f"Harvest success vs {key} (95 % Wilson CI)")
+        ax.set_title("Harvest success (95 % Wilson CI)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
         fig.tight_layout()
