@@ -20,8 +20,8 @@ from sim.truth import scene_truth
 SMALL = {"plant": {"blooms": 3}, "episode": {"time_limit_s": 40.0}}
 
 
-def _world(seed: int = 0, crop: str = "rose") -> tuple[E._World, list]:
-    scenario = scenario_from_dict({**SMALL, "crop": crop})
+def _world(seed: int = 0, crop: str = "rose", **plant: float) -> tuple[E._World, list]:
+    scenario = scenario_from_dict({**SMALL, "crop": crop, "plant": {**SMALL["plant"], **plant}})
     w = E._setup(scenario, seed, video=False)
     return w, scene_truth(w.model, w.data, w.scene, None)
 
@@ -79,6 +79,25 @@ def test_jaws_on_a_stem_cut_it_and_friction_carries_the_bloom_to_the_bin() -> No
         for e in range(w.model.neq):
             if w.data.eq_active[e] and w.model.eq_type[e] == mujoco.mjtEq.mjEQ_WELD:
                 assert {int(w.model.eq_obj1id[e]), int(w.model.eq_obj2id[e])}.isdisjoint(arm_bodies)
+    finally:
+        w.renderer.close()
+
+
+def test_a_bloom_on_a_bending_cane_is_cut_and_carried_to_the_bin() -> None:
+    """Flexible canes (docs/scene.md): the plant that holds the stem can move; the cut, the
+    carry and the drop work as on the fixed shrub, and the cane is not dragged along."""
+    w, truth = _world(cane_stiffness_nm_per_rad=10.0)
+    try:
+        i = _nearest(truth)
+        part = w.scene.plant.blooms[i].part
+        assert part > 0  # the bloom grows from a cane that can bend
+        cane = w.model.body(f"cane_{part}").id
+        cuts, _ = _run_plan(w, np.array(truth[i].cut_point))
+        assert cuts == [i]
+        assert E._in_bin(w.model, w.data, w.data.body(w.scene.bloom_bodies[i]).xpos.copy())
+        # relieved of the bloom's weight its spring turns it up a little (0.2 deg measured)
+        turned = 2.0 * np.arccos(min(1.0, abs(float(w.data.xquat[cane][0]))))
+        assert np.deg2rad(0.02) < turned < np.deg2rad(1.0)
     finally:
         w.renderer.close()
 
