@@ -102,21 +102,25 @@ def balance_canes(model: mujoco.MjModel) -> None:
     A ball joint's spring pulls towards `qpos_spring`, the built pose unless changed here; the
     units' weight would otherwise bend a cane a few mrad before the cameras look.
     """
+    springs = {
+        int(model.jnt_bodyid[j]): j
+        for j in range(model.njnt)
+        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_BALL and model.jnt_stiffness[j] > 0
+    }
+    if not springs:  # a fixed plant: nothing to balance (and no MjData to allocate)
+        return
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
-    for j in range(model.njnt):
-        if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_BALL or model.jnt_stiffness[j] <= 0:
-            continue
-        cane = model.jnt_bodyid[j]
-        torque = np.zeros(3)
-        for e in range(model.neq):
-            if model.eq_type[e] == mujoco.mjtEq.mjEQ_WELD and model.eq_obj1id[e] == cane:
-                unit = model.eq_obj2id[e]
-                arm = data.xipos[unit] - data.xanchor[j]
-                torque += np.cross(arm, model.body_subtreemass[unit] * model.opt.gravity)
+    torque = {body: np.zeros(3) for body in springs}
+    for e in range(model.neq):
+        cane, unit = int(model.eq_obj1id[e]), int(model.eq_obj2id[e])
+        if model.eq_type[e] == mujoco.mjtEq.mjEQ_WELD and cane in springs:
+            arm = data.xipos[unit] - data.xanchor[springs[cane]]
+            torque[cane] += np.cross(arm, model.body_subtreemass[unit] * model.opt.gravity)
+    for cane, j in springs.items():
         # a spring rest pose turned by -torque / k balances it (cane frame = world frame here)
         quat = np.array([1.0, 0.0, 0.0, 0.0])
-        mujoco.mju_quatIntegrate(quat, -torque / model.jnt_stiffness[j], 1.0)
+        mujoco.mju_quatIntegrate(quat, -torque[cane] / model.jnt_stiffness[j], 1.0)
         adr = model.jnt_qposadr[j]
         model.qpos_spring[adr : adr + 4] = quat
 
