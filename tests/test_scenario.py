@@ -6,13 +6,22 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sim.cli import main
 from sim.errors import ScenarioError
 from sim.scenario import available_scenarios, default_scenario, load_scenario, scenario_from_dict
+from sim.scene import camera_poses
 
-SHIPPED = {"rose_default", "litchi_default", "rose_dense", "rose_low_light", "rose_multicam"}
+SHIPPED = {
+    "rose_default",
+    "litchi_default",
+    "rose_dense",
+    "rose_low_light",
+    "rose_multicam",
+    "rose_multicam6",
+}
 
 
 def test_shipped_scenarios_load() -> None:
@@ -30,6 +39,17 @@ def test_embedded_defaults_equal_the_default_files() -> None:
 
 def test_multicam_has_four_cameras() -> None:
     assert load_scenario("rose_multicam").cameras.count == 4
+
+
+def test_multicam6_is_two_layers_of_three() -> None:
+    poses = camera_poses(load_scenario("rose_multicam6").cameras)
+    assert [name for name, _, _ in poses] == [f"cam{i}" for i in range(6)]
+    c = np.array([pos for _, pos, _ in poses])
+    z = c[:, 2]
+    assert np.allclose(z[:3], z[0]) and np.allclose(z[3:], z[3]) and z[0] > z[3]
+    # 100 mm apart in a layer, the layers 120 mm apart, each camera above its partner
+    assert np.allclose(np.linalg.norm(np.diff(c[:3], axis=0), axis=1), 0.1)
+    assert np.allclose(np.linalg.norm(c[:3] - c[3:], axis=1), 0.12)
 
 
 @pytest.mark.parametrize(
