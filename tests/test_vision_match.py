@@ -11,6 +11,7 @@ import pytest
 from vision.camera import Rig
 from vision.match import (
     AlignParams,
+    EdgeParams,
     Match,
     MultiMatchParams,
     edge_pixel,
@@ -775,3 +776,49 @@ def test_a_bloom_wider_in_one_view_keeps_both_ends_unless_an_occluder_forms_one(
     kept, one_leaf = leaf.pixel, leaf.one_side
     assert one_leaf and kept is not None
     assert abs(kept[0] - (ra.centroid[0] - 90.0)) < 0.4  # the leaf cut a's region: its centroid
+
+
+def _caned_views(sliver_px: float, width_px: int = 8) -> list[np.ndarray]:
+    """A bloom 30 px half-wide at u 360 in view a and 270 in view b (90 px of disparity) over a
+    flat sky, behind a green cane `width_px` wide and 10 px nearer (100 px of disparity). In a
+    the cane leaves a `sliver_px` wide sliver of the bloom to its left (negative: it covers
+    the bloom's end); in b it stands 10 px farther left."""
+    ims = []
+    for cx, cane_x in ((360, 330.0 + sliver_px), (270, 230.0 + sliver_px)):
+        im = np.full((480, 640, 3), (230, 200, 170), np.uint8)  # sky
+        cv2.ellipse(im, (cx * 16, 240 * 16), (30 * 16, 18 * 16), 0, 0, 360,
+                    (120, 60, 220), -1, cv2.LINE_AA, 4)  # fmt: skip
+        im[:, round(cane_x) : round(cane_x) + width_px] = (60, 140, 50)
+        noise = np.random.default_rng(cx).normal(0, 2.0, im.shape)
+        ims.append(np.clip(im + noise, 0, 255).astype(np.uint8))
+    return ims
+
+
+def test_ends_beyond_a_cane_in_one_view_only_are_not_the_blooms() -> None:
+    """The closing joins a's sliver across the cane, so a's left end is the bloom's own while
+    b's is the cane's edge: that side looks 6 px farther than the bloom, and keeping the
+    farther side would place the bloom 6 px of disparity too deep. Where the bloom resumes
+    inside the cane in a, the cane moves 10 px more than the near side: the near side's ends
+    give the disparity. With the cane at the bloom's end in both views (no sliver), the cane's
+    edge is an occluder's in both, and the farther side is kept as before."""
+    rig = line_rig(2, 0.1)
+    ims = _caned_views(8.0)
+    sa, sb = segment_rose(ims[0]), segment_rose(ims[1])
+    assert len(sa.regions) == 1 and len(sb.regions) == 1  # the sliver joined in a
+    ra, rb = sa.regions[0], sb.regions[0]
+    assert ra.bbox[0] <= 331 and rb.bbox[0] >= 237  # a's sliver; b starts at the cane
+    ends = silhouette_ends(rig[0], rig[1], ra, rb, views=(ims[0], ims[1]))
+    assert ends.pixel is not None and ends.one_side
+    assert abs(ends.pixel[0] - (ra.centroid[0] - 90.0)) < 0.5
+    off = silhouette_ends(
+        rig[0], rig[1], ra, rb, EdgeParams(bridge_min_frac=0.0), views=(ims[0], ims[1])
+    )
+    assert off.pixel is not None
+    assert off.pixel[0] - (ra.centroid[0] - 90.0) > 4.0  # the sliver's side: too far
+    # a wider cane over the bloom's left end in both views: the right side, the bloom's own
+    ims = _caned_views(-2.0, 16)
+    sa, sb = segment_rose(ims[0]), segment_rose(ims[1])
+    ra, rb = sa.regions[0], sb.regions[0]
+    ends = silhouette_ends(rig[0], rig[1], ra, rb, views=(ims[0], ims[1]))
+    assert ends.pixel is not None and ends.one_side
+    assert abs(ends.pixel[0] - (ra.centroid[0] - 90.0)) < 0.5

@@ -915,6 +915,19 @@ class EdgeParams:
             differently in each view) when it holds at least this fraction of the region's
             pixels; a dimmer or noisier region, of which the threshold passes fewer, keeps its
             closed mask, whose closing smooths its ragged outline. Above 1: never.
+        bridge_span_px: When the farther side was kept, it is dropped for the nearer one
+            where its ends lie beyond a cane in one view only (`_beyond_cane`): a sliver of
+            the bloom that the closing joined across a cane or leaf to the rest of it, at
+            most this far inside the end (sliver and cane together) [px] ...
+        bridge_min_px: ... the cane at least this wide along the line, green, with the bloom
+            on both sides of it [px] ...
+        bridge_min_frac: ... on at least this fraction of the side's usable lines, and the
+            other view beyond a cane on at most this fraction as many lines; 0 turns the
+            test off ...
+        bridge_edge_px: ... the other view's end having foliage within this distance outside
+            it (the cane's edge) [px] ...
+        bridge_front_px: ... and the cane's shift, from where the bloom resumes inside it,
+            at least this much nearer than the near side's [px].
     """
 
     blur_px: float = 0.7
@@ -932,6 +945,11 @@ class EdgeParams:
     step_gap_px: float = 10.0
     step_min_lines: int = 5
     outline_min_frac: float = 0.98
+    bridge_span_px: float = 30.0
+    bridge_min_px: float = 2.0
+    bridge_min_frac: float = 0.25
+    bridge_edge_px: float = 3.0
+    bridge_front_px: float = 4.0
 
 
 def _line_profile(
@@ -1147,7 +1165,78 @@ def silhouette_ends(
             if not own:
                 shift = max(m_lo, m_hi)
                 one_side = True
+                far, near_shift = 1 - nearer, min(m_lo, m_hi)
+                if views is not None and p.bridge_min_frac > 0:
+                    inner = _bridged(views, bases, e, s, prof.reshape(2, T, -1), x, p)
+                    if _beyond_cane(inner, x, ok, far, near_shift, p):
+                        shift = near_shift
     return Ends(np.asarray(q0 + shift * e, dtype=np.float64), one_side, step)
+
+
+def _beyond_cane(
+    inner: FloatArray,
+    x: FloatArray,
+    ok: npt.NDArray[np.bool_],
+    far: int,
+    near_shift: float,
+    p: EdgeParams,
+) -> bool:
+    """Whether the farther side's ends lie beyond a cane in one view only (`_bridged`): that
+    view's end is the bloom's own, the other's the cane's edge, so that side's shift is
+    neither the bloom's nor the cane's. Its lines must be at least `bridge_min_frac` of the
+    side's usable lines, and the other view beyond a cane on at most that fraction as many.
+    Where the bloom resumes inside the cane, both views' ends move with the cane, and a cane
+    in front of the bloom moves at least `bridge_front_px` less far than the near side."""
+    fin = np.isfinite(inner[:, far]) & ok[far]
+    n = fin.sum(axis=1)
+    one = fin[0] ^ fin[1]
+    if one.sum() < max(2, p.bridge_min_frac * ok[far].sum()):
+        return False
+    if n.min() > p.bridge_min_frac * n.max():
+        return False
+    xs = np.where(np.isfinite(inner[:, far]), inner[:, far], x[:, far])
+    return _median((xs[1] - xs[0])[one]) < near_shift - p.bridge_front_px
+
+
+def _bridged(
+    views: tuple[U8Array, U8Array],
+    bases: FloatArray,
+    e: FloatArray,
+    s: FloatArray,
+    prof: npt.NDArray[np.float32],
+    x: FloatArray,
+    p: EdgeParams,
+) -> FloatArray:
+    """Per view, side and line (2, 2, T), where the bloom resumes inside an end that lies beyond
+    foliage its closed mask covers (at least `bridge_min_px` of it, with the bloom on both sides
+    along the line, within `bridge_span_px` of the end); NaN elsewhere. There the closing
+    joined a sliver of the bloom beyond a cane or leaf to the rest of it."""
+    T = prof.shape[1]
+    grid = np.broadcast_to(s[None], (T, len(s)))
+    inner = np.full((2, 2, T), np.nan)  # (view, side, line)
+    edge = np.zeros((2, 2, T), bool)  # foliage just outside the end
+    for v in (0, 1):
+        _, green = _band(views[v], bases[v], e, grid)
+        inside = prof[v] >= 0.5
+        for k, sign in ((0, 1.0), (1, -1.0)):
+            d = sign * (s[None] - x[v, k][:, None])  # inward from the end
+            edge[v, k] = (green & ~inside & (d < 0) & (d >= -p.bridge_edge_px)).any(axis=1)
+            near = (d > 0) & (d <= p.bridge_span_px)
+            gap, body, s_in = near & inside & green, near & inside & ~green, s
+            if k == 1:  # inward is towards smaller s
+                gap, body, s_in = gap[:, ::-1], body[:, ::-1], s[::-1]
+            before = np.maximum.accumulate(body, axis=1)
+            after = np.maximum.accumulate(body[:, ::-1], axis=1)[:, ::-1]
+            sandwiched = gap & before & after
+            rows = np.flatnonzero(sandwiched.sum(axis=1) * p.step_px >= p.bridge_min_px)
+            for r in rows:
+                j = int(np.flatnonzero(sandwiched[r])[-1])
+                inner[v, k, r] = s_in[j + 1 + int(np.argmax(body[r, j + 1 :]))]
+    # the other view's end is the cane's edge
+    fin = np.isfinite(inner)
+    inner[0][fin[0] & ~edge[1]] = np.nan
+    inner[1][fin[1] & ~edge[0]] = np.nan
+    return inner
 
 
 def _depth_step(
