@@ -14,6 +14,7 @@ Usage:
     python scripts/bench_vision.py timing DIR [DIR ...] [--repeat 30] [--methods epipolar]
     python scripts/bench_vision.py fruit2d DIR [DIR ...]
     python scripts/bench_vision.py stems DIR [DIR ...]
+    python scripts/bench_vision.py cameras DIR [DIR ...] --subsets 0,1:0,1,3:... [--plot PNG]
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ import numpy as np
 
 from sim.vision_score import MATCH_RADIUS_M, score, units
 from vision.camera import Rig
-from vision.pipeline import PipelineParams, run_pipeline
+from vision.pipeline import PipelineParams, resolve_method, run_pipeline
 from vision.segment import SEGMENTERS, rose_mask
 
 
@@ -322,6 +323,55 @@ def bench_timing(
             )
 
 
+def bench_cameras(dirs: list[Path], subsets: list[list[int]], plot: Path | None) -> None:
+    """Nested camera subsets of the same scenes, each with its default method (a pair: the
+    stereo pipeline, 3+: fused): blooms found, precision and seen error per subset; with
+    `plot`, a PNG of the three against the number of cameras."""
+    rows = []
+    for cams in subsets:
+        method = resolve_method("rose", None, len(cams))
+        (a,) = bench_scenes(dirs, [method], cameras=cams).values()
+        rows.append((cams, method, a))
+        print(
+            f"cameras {','.join(map(str, cams)):12s} {method:9s} found {int(a['found_seen'])}"
+            f" / {int(a['seen'])} seen, precision {a['true'] / max(1, a['targets']):.1%}"
+            f" ({int(a['false'])} false), seen error"
+            f" {a['err_seen_sum_mm'] / max(1, a['n_seen_err']):.2f} mm"
+        )
+    if plot is None:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = [len(c) for c, _, _ in rows]
+    found = [a["found_seen"] for *_, a in rows]
+    seen = [a["seen"] for *_, a in rows]
+    prec = [100 * a["true"] / max(1, a["targets"]) for *_, a in rows]
+    err = [a["err_seen_sum_mm"] / max(1, a["n_seen_err"]) for *_, a in rows]
+    fig, ax = plt.subplots(1, 3, figsize=(11, 3.4))
+    ax[0].bar(n, seen, color="0.85", label="seen by 2+ of the cameras")
+    ax[0].bar(n, found, color="tab:green", width=0.5, label="found")
+    ax[0].set_ylabel("blooms")
+    ax[0].set_ylim(0, 1.3 * max(seen))  # room for the legend above the bars
+    ax[0].legend(loc="upper left", fontsize=8)
+    ax[1].plot(n, prec, "o-", color="tab:blue")
+    ax[1].axhline(98, color="0.5", ls="--", lw=1)
+    ax[1].set_ylabel("precision [%] (target 98)")
+    ax[2].plot(n, err, "o-", color="tab:red")
+    ax[2].axhline(3, color="0.5", ls="--", lw=1)
+    ax[2].set_ylabel("mean error of seen blooms [mm] (target 3)")
+    for a_ in ax:
+        a_.set_xlabel("cameras")
+        a_.set_xticks(n)
+    fig.suptitle(f"{dirs[0].parent.name}, {len(dirs)} scenes: nested camera subsets", fontsize=10)
+    fig.tight_layout()
+    plot.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(plot, dpi=110)
+    print(f"wrote {plot}")
+
+
 def _params(items: list[str]) -> dict[str, object]:
     """PipelineParams fields from FIELD=VALUE strings; a bad one exits with status 2."""
     names = {f.name for f in dataclasses.fields(PipelineParams)}
@@ -378,6 +428,12 @@ def main(argv: list[str] | None = None) -> int:
     f2.add_argument("dirs", nargs="+", type=Path)
     st = sub.add_parser("stems")
     st.add_argument("dirs", nargs="+", type=Path)
+    cm = sub.add_parser("cameras")
+    cm.add_argument("dirs", nargs="+", type=Path)
+    cm.add_argument(
+        "--subsets", required=True, help="colon-separated camera subsets, e.g. 0,1:0,1,3"
+    )
+    cm.add_argument("--plot", type=Path, default=None, help="write the figure here")
     t = sub.add_parser("timing")
     t.add_argument("dirs", nargs="+", type=Path)
     t.add_argument("--repeat", type=int, default=30)
@@ -395,6 +451,9 @@ def main(argv: list[str] | None = None) -> int:
         bench_fruit2d(a.dirs)
     elif a.what == "stems":
         bench_stems(a.dirs)
+    elif a.what == "cameras":
+        subsets = [[int(c) for c in part.split(",")] for part in a.subsets.split(":")]
+        bench_cameras(a.dirs, subsets, a.plot)
     else:
         one_thread_blas(argv)
         bench_timing(a.dirs, a.repeat, tuple(a.methods.split(",")))
