@@ -106,3 +106,24 @@ def test_four_cameras_find_more_blooms_than_their_stereo_pair() -> None:
             if k == "fused":
                 assert s["false"] <= 1, s
     assert found["fused"] > max(found["pair"], found["multi"]), found
+
+
+@pytest.mark.slow
+def test_every_camera_added_finds_as_many_blooms_or_more_up_to_six() -> None:
+    """rose_multicam6, nested subsets of the same renders (docs/vision.md, "Five and six
+    cameras"): the top pair, then the second layer's two, then the third camera of each layer."""
+    from sim.scenario import load_scenario
+    from sim.snapshot import take_snapshot
+    from vision.pipeline import run_pipeline
+
+    subsets = ([0, 1], [0, 1, 3, 4], [0, 1, 2, 3, 4, 5])
+    found = [0, 0, 0]
+    for seed in (0, 1):
+        snap = take_snapshot(load_scenario("rose_multicam6"), seed, overview=False)
+        images, rig = snap.rig_images_bgr(), snap.rig
+        truth = [t.to_dict() for t in snap.truth]
+        for i, cams in enumerate(subsets):
+            loc = run_pipeline([images[c] for c in cams], rig.subset(cams), "rose")
+            s = score_scene(np.array([t.position for t in loc.targets]), truth, "rose")
+            found[i] += s["true"] - s["duplicates"]
+    assert found[0] < found[1] <= found[2], found
