@@ -1167,7 +1167,7 @@ def silhouette_ends(
                 one_side = True
                 far, near_shift = 1 - nearer, min(m_lo, m_hi)
                 if views is not None and p.bridge_min_frac > 0:
-                    inner = _bridged(views, bases, e, s, prof.reshape(2, T, -1), x, p)
+                    inner = _bridged(views, bases, e, s, prof.reshape(2, T, -1), x, far, p)
                     if _beyond_cane(inner, x, ok, far, near_shift, p):
                         shift = near_shift
     return Ends(np.asarray(q0 + shift * e, dtype=np.float64), one_side, step)
@@ -1187,14 +1187,14 @@ def _beyond_cane(
     side's usable lines, and the other view beyond a cane on at most that fraction as many.
     Where the bloom resumes inside the cane, both views' ends move with the cane, and a cane
     in front of the bloom moves at least `bridge_front_px` less far than the near side."""
-    fin = np.isfinite(inner[:, far]) & ok[far]
+    fin = np.isfinite(inner) & ok[far]
     n = fin.sum(axis=1)
     one = fin[0] ^ fin[1]
     if one.sum() < max(2, p.bridge_min_frac * ok[far].sum()):
         return False
     if n.min() > p.bridge_min_frac * n.max():
         return False
-    xs = np.where(np.isfinite(inner[:, far]), inner[:, far], x[:, far])
+    xs = np.where(np.isfinite(inner), inner, x[:, far])
     return _median((xs[1] - xs[0])[one]) < near_shift - p.bridge_front_px
 
 
@@ -1205,37 +1205,49 @@ def _bridged(
     s: FloatArray,
     prof: npt.NDArray[np.float32],
     x: FloatArray,
+    k: int,
     p: EdgeParams,
 ) -> FloatArray:
-    """Per view, side and line (2, 2, T), where the bloom resumes inside an end that lies beyond
-    foliage its closed mask covers (at least `bridge_min_px` of it, with the bloom on both sides
-    along the line, within `bridge_span_px` of the end); NaN elsewhere. There the closing
-    joined a sliver of the bloom beyond a cane or leaf to the rest of it."""
+    """Per view and line (2, T), where the bloom resumes inside side k's end (0: the lines'
+    near end, 1: the far end) when that end lies beyond foliage its closed mask covers (at
+    least `bridge_min_px` of it, with the bloom on both sides along the line, within
+    `bridge_span_px` of the end) and the other view's end has foliage just outside it (within
+    `bridge_edge_px`: the cane's edge); NaN elsewhere. There the closing joined a sliver of the
+    bloom beyond a cane or leaf to the rest of it."""
     T = prof.shape[1]
-    grid = np.broadcast_to(s[None], (T, len(s)))
-    inner = np.full((2, 2, T), np.nan)  # (view, side, line)
-    edge = np.zeros((2, 2, T), bool)  # foliage just outside the end
+    inner = np.full((2, T), np.nan)
+    ends = x[:, k]
+    if not np.isfinite(ends).any():
+        return inner
+    # the samples within reach of the ends only
+    sign = 1.0 if k == 0 else -1.0
+    reach = sorted((-sign * (p.bridge_edge_px + 1.0), sign * (p.bridge_span_px + 1.0)))
+    cols = np.flatnonzero(
+        (s >= np.nanmin(ends) + reach[0]) & (s <= np.nanmax(ends) + reach[1])
+    )  # fmt: skip
+    sw = s[cols]
+    grid = np.broadcast_to(sw[None], (T, len(sw)))
+    edge = np.zeros((2, T), bool)  # foliage just outside the end
     for v in (0, 1):
         _, green = _band(views[v], bases[v], e, grid)
-        inside = prof[v] >= 0.5
-        for k, sign in ((0, 1.0), (1, -1.0)):
-            d = sign * (s[None] - x[v, k][:, None])  # inward from the end
-            edge[v, k] = (green & ~inside & (d < 0) & (d >= -p.bridge_edge_px)).any(axis=1)
-            near = (d > 0) & (d <= p.bridge_span_px)
-            gap, body, s_in = near & inside & green, near & inside & ~green, s
-            if k == 1:  # inward is towards smaller s
-                gap, body, s_in = gap[:, ::-1], body[:, ::-1], s[::-1]
-            before = np.maximum.accumulate(body, axis=1)
-            after = np.maximum.accumulate(body[:, ::-1], axis=1)[:, ::-1]
-            sandwiched = gap & before & after
-            rows = np.flatnonzero(sandwiched.sum(axis=1) * p.step_px >= p.bridge_min_px)
-            for r in rows:
-                j = int(np.flatnonzero(sandwiched[r])[-1])
-                inner[v, k, r] = s_in[j + 1 + int(np.argmax(body[r, j + 1 :]))]
-    # the other view's end is the cane's edge
-    fin = np.isfinite(inner)
-    inner[0][fin[0] & ~edge[1]] = np.nan
-    inner[1][fin[1] & ~edge[0]] = np.nan
+        inside = prof[v][:, cols] >= 0.5
+        d = sign * (sw[None] - ends[v][:, None])  # inward from the end
+        edge[v] = (green & ~inside & (d < 0) & (d >= -p.bridge_edge_px)).any(axis=1)
+        near = (d > 0) & (d <= p.bridge_span_px)
+        gap, body, s_in = near & inside & green, near & inside & ~green, sw
+        if k == 1:  # inward is towards smaller s
+            gap, body, s_in = gap[:, ::-1], body[:, ::-1], sw[::-1]
+        before = np.maximum.accumulate(body, axis=1)
+        after = np.maximum.accumulate(body[:, ::-1], axis=1)[:, ::-1]
+        sandwiched = gap & before & after
+        rows = sandwiched.sum(axis=1) * p.step_px >= p.bridge_min_px
+        if not rows.any():
+            continue
+        last = sandwiched.shape[1] - 1 - np.argmax(sandwiched[:, ::-1], axis=1)
+        resume = np.argmax(body & (np.arange(body.shape[1])[None] > last[:, None]), axis=1)
+        inner[v, rows] = s_in[resume[rows]]
+    inner[0, ~edge[1]] = np.nan
+    inner[1, ~edge[0]] = np.nan
     return inner
 
 
