@@ -372,27 +372,48 @@ def bench_cameras(dirs: list[Path], subsets: list[list[int]], plot: Path | None)
     print(f"wrote {plot}")
 
 
+def _value(item: str, text: str) -> object:
+    """A number, true / false or none from its text; a bad one exits with status 2."""
+    low = text.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if low == "none":
+        return None
+    try:
+        return int(text) if text.lstrip("-").isdigit() else float(text)
+    except ValueError:
+        print(f"bench_vision: --param {item!r}: not a number", file=sys.stderr)
+        sys.exit(2)
+
+
 def _params(items: list[str]) -> dict[str, object]:
-    """PipelineParams fields from FIELD=VALUE strings; a bad one exits with status 2."""
-    names = {f.name for f in dataclasses.fields(PipelineParams)}
+    """PipelineParams fields from FIELD=VALUE strings, and fields of its nested parameter sets
+    as SET.FIELD=VALUE (ends.bridge_min_frac=0, bloom_fit.FIELD=...); a bad one exits with
+    status 2."""
+    fields = {f.name: f for f in dataclasses.fields(PipelineParams)}
+    default = PipelineParams()
     out: dict[str, object] = {}
+    nested: dict[str, dict[str, object]] = {}
     for item in items:
         key, _, text = item.partition("=")
-        if key not in names or not text:
-            msg = f"--param {item!r}: not FIELD=VALUE of PipelineParams"
+        head, _, sub = key.partition(".")
+        inner = getattr(default, head, None) if head in fields else None
+        subs = (
+            {f.name for f in dataclasses.fields(inner)}
+            if dataclasses.is_dataclass(inner)
+            else set()
+        )
+        ok = bool(text) and head in fields and (not sub or sub in subs)
+        if not ok:
+            msg = f"--param {item!r}: not FIELD=VALUE (or SET.FIELD=VALUE) of PipelineParams"
             print(f"bench_vision: {msg}", file=sys.stderr)
             sys.exit(2)
-        low = text.lower()
-        if low in ("true", "false"):
-            out[key] = low == "true"
-        elif low == "none":
-            out[key] = None
+        if sub:
+            nested.setdefault(head, {})[sub] = _value(item, text)
         else:
-            try:
-                out[key] = int(text) if text.lstrip("-").isdigit() else float(text)
-            except ValueError:
-                print(f"bench_vision: --param {item!r}: not a number", file=sys.stderr)
-                sys.exit(2)
+            out[key] = _value(item, text)
+    for head, sub_fields in nested.items():
+        out[head] = dataclasses.replace(getattr(default, head), **sub_fields)
     return out
 
 

@@ -822,3 +822,22 @@ def test_ends_beyond_a_cane_in_one_view_only_are_not_the_blooms() -> None:
     ends = silhouette_ends(rig[0], rig[1], ra, rb, views=(ims[0], ims[1]))
     assert ends.pixel is not None and ends.one_side
     assert abs(ends.pixel[0] - (ra.centroid[0] - 90.0)) < 0.5
+
+
+def test_the_pipeline_passes_its_ends_parameters_on() -> None:
+    """`PipelineParams.ends` reaches the silhouette ends. With the cane test, the bloom behind
+    the cane of `_caned_views` lies at its 90 px disparity (0.889 m, moved back by the crop's
+    centre offset). With the test off, the ends keep the sliver's side (about 50 mm too deep);
+    the whole silhouettes' alignment overrules them here, and the target still lies several
+    mm deeper."""
+    rig = line_rig(2, 0.1)
+    ims = _caned_views(8.0)
+    runs = [
+        run_pipeline(ims, rig, "rose", "epipolar", PipelineParams(fit_cut=False, ends=ends))
+        for ends in (EdgeParams(), EdgeParams(bridge_min_frac=0.0))
+    ]
+    assert [len(r.targets) for r in runs] == [1, 1]
+    on, off = (float(rig[0].depth(r.targets[0].position[None])[0]) for r in runs)
+    true_z = float(rig[0].K[0, 0]) * 0.1 / 90.0
+    assert abs(on - true_z - CENTRE_BEHIND_M["rose"]) < 0.001
+    assert off > on + 0.004

@@ -814,12 +814,13 @@ def refine_match(
     m: Match,
     p: AlignParams | None = None,
     views: Sequence[U8Array] | None = None,
+    ends: EdgeParams | None = None,
 ) -> Match:
     """Replace the pixels of a match (other than its first camera's) by silhouette alignment.
 
     Cameras whose region is unknown (-1) keep their pixel. The match's `agreement` becomes the
     lowest silhouette correlation over its cameras. `views` (the rig's images) let the ends'
-    disparity tell an occluder's end from the bloom's own (`silhouette_ends`).
+    disparity tell an occluder's end from the bloom's own (`silhouette_ends`, with `ends`).
     """
     c0, r0 = m.cameras[0], m.regions[0]
     if r0 < 0:
@@ -836,10 +837,10 @@ def refine_match(
             ep, one_side = None, False
             if p is None or p.edges:
                 pair = None if views is None else (views[c0], views[c])
-                ends = silhouette_ends(rig[c0], rig[c], ra, rb, views=pair)
-                ep, one_side = ends.pixel, ends.one_side
+                found = silhouette_ends(rig[c0], rig[c], ra, rb, ends, views=pair)
+                ep, one_side = found.pixel, found.one_side
                 if len(m.cameras) == 2:
-                    step = ends.step
+                    step = found.step
             if ep is not None and not (p is not None and p.symmetric):
                 # the ends give the disparity (the alignment only measures the agreement there),
                 # unless one side's ends alone gave it and the whole silhouettes agree well at a

@@ -22,6 +22,7 @@ from vision.fuse import along_rows, fuse_targets, stereo_pairs
 from vision.match import (
     MATCHERS,
     AlignParams,
+    EdgeParams,
     Match,
     align_pixel,
     edge_pixel,
@@ -115,6 +116,7 @@ class PipelineParams:
         edges: With `align`, take the disparity from the silhouette ends line by line
             (`vision.match.edge_pixel`; an occluder's end moves with the occluder). None: the
             crop's default (`CROP_CHECKS`: on for roses).
+        ends: With `edges`, the parameters of the silhouette ends (`vision.match.EdgeParams`).
         max_size_m: Reject targets whose region, in some matched camera, is larger than this at
             the target's depth (square root of its area, back-projected) [m]: one bloom seen
             from the side covers about 2r x 1.1r, i.e. sqrt(area) ~ 1.3 r (<= 47 mm for the
@@ -168,6 +170,7 @@ class PipelineParams:
     neighbour_agreement: float | None = None
     lone_min_m: float | None = None
     edges: bool | None = None
+    ends: EdgeParams = field(default_factory=EdgeParams)
     max_size_m: float | None = None
     min_size_m: float | None = None
     max_border_frac: float | None = None
@@ -353,7 +356,7 @@ def _localize(
     if p.align:
         # with the ends, the images let an occluder's end be told from the bloom's own
         views = images if p.edges else None
-        matches = tuple(refine_match(rig, segs, mt, align, views) for mt in matches)
+        matches = tuple(refine_match(rig, segs, mt, align, views, p.ends) for mt in matches)
     t2 = time.perf_counter()
     min_agreement = MIN_AGREEMENT[crop] if p.min_agreement is None else p.min_agreement
     second = NEIGHBOUR_AGREEMENT[crop] if p.neighbour_agreement is None else p.neighbour_agreement
@@ -700,7 +703,7 @@ def _half_targets(
         if not np.all(np.isfinite(half.position)) or half.rms_px > max_rms_px:
             continue
         pix = np.array([ra.centroid, rb.centroid])
-        ep = edge_pixel(cams[0], cams[1], ra, rb, side=side) if p.edges else None
+        ep = edge_pixel(cams[0], cams[1], ra, rb, p.ends, side=side) if p.edges else None
         if ep is not None:
             pix[1] = ep
             half = triangulate_many(cams, pix[None])[0]
