@@ -570,6 +570,36 @@ def test_two_blooms_one_view_merges_with_no_match_proposed_give_two_targets(
     assert np.all(d.min(axis=0) < 0.006) and np.all(d.min(axis=1) < 0.006)
 
 
+@pytest.mark.parametrize("shift_px", [340, 350])
+def test_a_merged_region_the_border_cuts_still_splits_into_two_targets(shift_px: int) -> None:
+    """As above with no match proposed, but view a's principal point moved `shift_px` so that
+    its merged region runs into the image's left border (20-28 px of it) while b's two regions
+    stay whole: the border only lowers the merged region's area, and its halves still pair
+    with b's regions (before, a merged region on the border was never split: no target)."""
+    base = line_rig(2, 0.1)
+    K = base[0].K.copy()
+    K[0, 2] -= shift_px
+    rig = Rig((replace(base[0], K=K), base[1]))
+    blooms = np.array([[0.0, 0.9, 0.0], [0.03, 1.1, 0.04]])
+    images = []
+    for cam in rig.cameras:
+        im = np.full((cam.height, cam.width, 3), (60, 110, 70), np.uint8)
+        for c, colour in ((blooms[1], (150, 120, 235)), (blooms[0], (120, 60, 220))):
+            uv = np.round(cam.project(c[None])[0] * 16).astype(int)
+            r = cam.K[0, 0] * 0.03 / cam.depth(c[None])[0] * 16
+            axes = (round(r), round(0.6 * r))
+            cv2.ellipse(im, (int(uv[0]), int(uv[1])), axes, 0, 0, 360, colour, -1, cv2.LINE_AA, 4)
+        images.append(im)
+    segs = [segment_rose(im) for im in images]
+    assert [len(sg.regions) for sg in segs] == [1, 2]
+    assert border_pixels(segs[0].regions[0], 640, 480) > 0
+    assert all(border_pixels(r, 640, 480) == 0 for r in segs[1].regions)
+    pos = np.array([t.position for t in run_pipeline(images, rig, "rose").targets]).reshape(-1, 3)
+    d = np.linalg.norm(pos[:, None] - blooms[None], axis=2)
+    assert d.shape == (2, 2)  # measured 1.2 / 3.9 and 4.6 / 2.2 mm
+    assert np.all(d.min(axis=0) < 0.006) and np.all(d.min(axis=1) < 0.006)
+
+
 def test_well_agreeing_silhouettes_keep_the_aligned_pixel_when_the_ends_disagree() -> None:
     """One bloom 8 px wider in the right view at its far end (e.g. an outline point nearer the
     camera there): the ends' median takes the far side's shift, 6 px from where the whole

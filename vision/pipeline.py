@@ -801,7 +801,9 @@ def _split_unmatched(
 
     A region is cut in two (`_pair_halves`) when two regions of the other view lie within its
     reach across the epipolar lines and their areas add up to its own (`UNMATCHED_AREA_SUM`:
-    the blooms may hide a little of each other); none of the three may touch the image border.
+    the blooms may hide a little of each other). Those two may not touch the image border (a
+    region the border cuts has no whole area to add); the region cut in two may, since the
+    border only lowers its area, and the sum must still hold.
     The pairing of lowest reprojection error, at most `SPLIT_ONE_VIEW_RMS_PX`, each half's
     silhouette agreeing with its partner's at least `min_agreement` (as a match's must), gives
     the halves' targets; each region takes part in one split at most.
@@ -810,13 +812,14 @@ def _split_unmatched(
         return []
     cams = list(rig.cameras)
 
-    def inside(c: int, r: Region) -> bool:  # no area sum holds for a region the border cuts
+    def inside(c: int, r: Region) -> bool:  # a partner the border cuts has no whole area
         return border_pixels(r, cams[c].width, cams[c].height) == 0
 
     free = [[r for k in unmatched[c] if inside(c, r := segs[c].regions[k])] for c in (0, 1)]
     splits: list[tuple[float, int, Region, list[tuple[Region, Region, Triangulation]]]] = []
     for m in (0, 1):
-        for r in free[m]:
+        for k in unmatched[m]:
+            r = segs[m].regions[k]
             splits += _split_merge(cams, r, m, None, free[1 - m], min_agreement)
     for mt in dropped:
         regions = _match_regions(segs, mt)
