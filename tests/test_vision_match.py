@@ -524,10 +524,17 @@ def test_wide_blooms_stacked_across_the_lines_split_the_same_way_in_both_views(
     assert np.all(d.min(axis=1) < 0.012)  # no false target
 
 
-def _one_view_merge(dx: float, dz: float = 0.004) -> tuple[list[np.ndarray], Rig, np.ndarray]:
+def _one_view_merge(
+    dx: float, dz: float = 0.004, shift_px: float = 0.0
+) -> tuple[list[np.ndarray], Rig, np.ndarray]:
     """A bloom 0.9 m away and one 20 cm behind it, `dx` to its right and `dz` above: they merge
-    into one region in one view and stand apart in the other (the disparities differ)."""
+    into one region in one view and stand apart in the other (the disparities differ). With
+    `shift_px`, view a's principal point moves that far left (its image content with it)."""
     rig = line_rig(2, 0.1)
+    if shift_px:
+        K = rig[0].K.copy()
+        K[0, 2] -= shift_px
+        rig = Rig((replace(rig[0], K=K), rig[1]))
     blooms = np.array([[0.0, 0.9, 0.0], [dx, 1.1, dz]])
     images = []
     for cam in rig.cameras:
@@ -576,20 +583,7 @@ def test_a_merged_region_the_border_cuts_still_splits_into_two_targets(shift_px:
     its merged region runs into the image's left border (20-28 px of it) while b's two regions
     stay whole: the border only lowers the merged region's area, and its halves still pair
     with b's regions (before, a merged region on the border was never split: no target)."""
-    base = line_rig(2, 0.1)
-    K = base[0].K.copy()
-    K[0, 2] -= shift_px
-    rig = Rig((replace(base[0], K=K), base[1]))
-    blooms = np.array([[0.0, 0.9, 0.0], [0.03, 1.1, 0.04]])
-    images = []
-    for cam in rig.cameras:
-        im = np.full((cam.height, cam.width, 3), (60, 110, 70), np.uint8)
-        for c, colour in ((blooms[1], (150, 120, 235)), (blooms[0], (120, 60, 220))):
-            uv = np.round(cam.project(c[None])[0] * 16).astype(int)
-            r = cam.K[0, 0] * 0.03 / cam.depth(c[None])[0] * 16
-            axes = (round(r), round(0.6 * r))
-            cv2.ellipse(im, (int(uv[0]), int(uv[1])), axes, 0, 0, 360, colour, -1, cv2.LINE_AA, 4)
-        images.append(im)
+    images, rig, blooms = _one_view_merge(0.03, 0.04, shift_px)
     segs = [segment_rose(im) for im in images]
     assert [len(sg.regions) for sg in segs] == [1, 2]
     assert border_pixels(segs[0].regions[0], 640, 480) > 0
