@@ -47,8 +47,12 @@ def load_scene(d: Path) -> tuple[Rig, list[np.ndarray], list[dict], str]:
             raise SystemExit(f"cannot read {d / (c.name + '.png')}")
         images.append(img)
     truth = json.loads((d / "truth.json").read_text())["blooms"]
-    crop = "litchi" if any(b.get("fruit_positions") for b in truth) else "rose"
-    return rig, images, truth, crop
+    return rig, images, truth, _crop(truth)
+
+
+def _crop(truth: list[dict]) -> str:
+    """A scene's crop from its truth records (litchi units hold fruit)."""
+    return "litchi" if any(b.get("fruit_positions") for b in truth) else "rose"
 
 
 def bench_scenes(
@@ -327,9 +331,10 @@ def bench_cameras(dirs: list[Path], subsets: list[list[int]], plot: Path | None)
     """Nested camera subsets of the same scenes, each with its default method (a pair: the
     stereo pipeline, 3+: fused): blooms found, precision and seen error per subset; with
     `plot`, a PNG of the three against the number of cameras."""
+    crop = _crop(json.loads((dirs[0] / "truth.json").read_text())["blooms"])
     rows = []
     for cams in subsets:
-        method = resolve_method("rose", None, len(cams))
+        method = resolve_method(crop, None, len(cams))
         (a,) = bench_scenes(dirs, [method], cameras=cams).values()
         rows.append((cams, method, a))
         print(

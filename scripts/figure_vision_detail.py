@@ -83,16 +83,17 @@ def main(argv: list[str] | None = None) -> int:
     centres = np.array([b["position"] for b in truth])
     centre = centres[ids.index(a.bloom)]
     base = _params(a.param)
+    runs = [("", base)]  # (label, PipelineParams fields), one row each
+    if a.compare:
+        runs.insert(0, (" ".join(a.compare), {**base, **_params(a.compare)}))
     rows = []
-    for label, fields in ([("--compare", {**base, **_params(a.compare)})] if a.compare else []) + [
-        ("", base)
-    ]:
+    for label, fields in runs:
         params = PipelineParams(**fields)  # type: ignore[arg-type]
         loc = run_pipeline(images, rig, crop, params=params)
         targets = np.array([t.position for t in loc.targets]).reshape(-1, 3)
         rows.append(_row(a, rig.cameras, images, loc.segmentations, centres, centre, targets))
         if label:
-            cv2.putText(rows[-1], " ".join(a.compare), (8, 60), cv2.FONT_HERSHEY_SIMPLEX, 0.8,
+            cv2.putText(rows[-1], label, (8, 60), cv2.FONT_HERSHEY_SIMPLEX, 0.8,
                         (255, 255, 255), 2)  # fmt: skip
         for b, p in zip(ids, centres, strict=True):
             if np.linalg.norm(p - centre) < 0.15 and len(targets):

@@ -231,7 +231,6 @@ def build_rose(cfg: PlantConfig, rng: np.random.Generator) -> PlantSpec:
     )
     blooms: list[BloomSpec] = []
     stems: list[tuple[np.ndarray, np.ndarray]] = []
-    stem_part: list[int] = []
     for i, centre in enumerate(centres):
         bloom = _bloom(rng, i, centre, rng.uniform(*cfg.bloom_radius_m))
         rot = Rotation.from_quat([*bloom.quat[1:], bloom.quat[0]])
@@ -253,21 +252,23 @@ def build_rose(cfg: PlantConfig, rng: np.random.Generator) -> PlantSpec:
         geoms.append(_on(capsule(p1, p2, bloom.stem_radius, "stem", stem_rgba), part))
         geoms.append(_on(capsule(p2, join, bloom.stem_radius * 1.3, "stem", stem_rgba), part))
         stems.append((p2, join))
-        stem_part.append(part)
 
     # Leaves: one or two right below each bloom, the rest spread along canes and peduncles.
     n_leaves = int(np.ceil(cfg.leaves / LEAFLETS_PER_LEAF))
     placed = 0
-    for (p2, join), bloom, part in zip(stems, blooms, stem_part, strict=True):
+    for (p2, join), bloom in zip(stems, blooms, strict=True):
         for frac in (0.15, 0.6):
             if placed >= n_leaves:
                 break
             out = unit(np.array(bloom.pos) - base) * np.array([1.0, 1.0, 0.0])
             d = unit(out + rng.normal(0.0, 0.8, 3) * np.array([1, 1, 0.3]))
-            geoms.extend(_on(g, part) for g in _compound_leaf(rng, p2 + frac * (join - p2), d, 1.0))
+            leaf_geoms = _compound_leaf(rng, p2 + frac * (join - p2), d, 1.0)
+            geoms.extend(_on(g, bloom.part) for g in leaf_geoms)
             placed += 1
     segments = [(a, b) for c in canes for a, b in itertools.pairwise(c)] + stems
-    seg_part = [cane_part[j] for j, c in enumerate(canes) for _ in range(len(c) - 1)] + stem_part
+    # the body each segment belongs to: its cane's, or for a stem its bloom's
+    seg_part = [p for c, p in zip(canes, cane_part, strict=True) for _ in range(len(c) - 1)]
+    seg_part += [b.part for b in blooms]
     lengths = np.array([np.linalg.norm(b - a) for a, b in segments])
     while placed < n_leaves:
         k = int(rng.choice(len(segments), p=lengths / lengths.sum()))
