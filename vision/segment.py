@@ -254,31 +254,65 @@ def _split_markers(mask: U8Array, dist: npt.NDArray[np.float32], p: SplitParams)
         # dist inside m, 0 outside (dist >= 0; the levels k >= 1 so dm > k is dist > k inside m)
         dm = np.where(m, dist, zero)
         dmax = float(dm.max())
-        found = False
         k = level + 1.0
-        n_levels = 0
-        if _peaks(dm, k + p.min_depth_px) < 2:
-            k = np.inf  # a single peak: no level splits m
-        while k < dmax - p.min_depth_px and n_levels < p.max_levels:
-            n_levels += 1
-            sub = (dm > k).view(np.uint8)
-            n, lab = cv2.connectedComponentsWithAlgorithm(sub, 8, cv2.CV_32S, _CCL)
-            if n > 2:
-                parts = []
-                for j in range(1, n):
-                    pm = lab == j
-                    peak = float(dist[pm].max())
-                    depth = peak - k
-                    if depth >= max(p.min_depth_px, p.min_depth_ratio * peak):
-                        parts.append(pm)
-                if len(parts) >= 2:
-                    stack.extend((pm, k) for pm in parts)
-                    found = True
-                    break
-            k += 1.0
-        if not found:
+        # a part's peak P holds P - k >= max(min_depth, ratio P) at its level k: so P is at
+        # least max(k + min_depth, k / (1 - ratio)), and no level above (1 - ratio) dmax splits
+        keep = 1.0 - p.min_depth_ratio
+        top = min(dmax - p.min_depth_px, keep * dmax + 1e-6)
+        low = max(k + p.min_depth_px, k / keep - 1e-6) if keep > 0 else np.inf
+        levels: list[float] = []
+        if _peaks(dm, low) >= 2:  # else a single peak: no level splits m
+            while k < top and len(levels) < p.max_levels:
+                levels.append(k)
+                k += 1.0
+        parts = _first_split(dm, dist, levels, p)
+        if parts is None:
             out.append(m)
+        else:
+            stack.extend(parts)
     return out
+
+
+def _level_components(
+    dm: npt.NDArray[np.float32], levels: list[float]
+) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32]]:
+    """The components of {dm > k} at every level k, labelled in one call: the levels' masks
+    stacked as tiles of an even row pitch (so that each tile is labelled as alone, the labels
+    of a tile following those of the tiles above it): each tile's labels, and its highest."""
+    h, w = dm.shape
+    pitch = h + 1 + (h + 1) % 2  # a zero row (or two) between the tiles
+    tiles = np.zeros((len(levels), pitch, w), np.uint8)
+    np.greater(dm[None], np.asarray(levels, np.float32)[:, None, None], out=tiles[:, :h].view(bool))
+    _, lab = cv2.connectedComponentsWithAlgorithm(tiles.reshape(-1, w), 8, cv2.CV_32S, _CCL)
+    lab = np.asarray(lab, np.int32).reshape(len(levels), pitch, w)[:, :h]
+    return lab, lab.reshape(len(levels), -1).max(axis=1)
+
+
+def _first_split(
+    dm: npt.NDArray[np.float32],
+    dist: npt.NDArray[np.float32],
+    levels: list[float],
+    p: SplitParams,
+) -> list[tuple[BoolArray, float]] | None:
+    """The parts of the lowest of `levels` at which {dm > k} holds two or more components of
+    enough depth (`SplitParams`), each with that level; None when no level splits."""
+    if not levels:
+        return None
+    lab, tops = _level_components(dm, levels)
+    ends = np.maximum.accumulate(tops)  # tile i holds the labels starts[i] .. ends[i]
+    starts = np.concatenate(([0], ends[:-1])) + 1
+    for i, k in enumerate(levels):
+        if ends[i] - starts[i] < 1:  # one component at most
+            continue
+        parts = []
+        for j in range(int(starts[i]), int(ends[i]) + 1):
+            pm = lab[i] == j
+            peak = float(dist[pm].max())
+            if peak - k >= max(p.min_depth_px, p.min_depth_ratio * peak):
+                parts.append(pm)
+        if len(parts) >= 2:
+            return [(pm, k) for pm in parts]
+    return None
 
 
 def _split_component(mask: U8Array, p: SplitParams) -> list[BoolArray]:
