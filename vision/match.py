@@ -687,17 +687,24 @@ def epipolar_direction(
         q0, q1 = epipolar_segments(cam_a, cam_b, ua, DepthRange(near, far))
         p0, p1 = _distort(cam_b, q0)[0], _distort(cam_b, q1)[0]
     else:
-        Ka, Kb = cam_a.K, cam_b.K
-        y = (float(uv_a[1]) - Ka[1, 2]) / Ka[1, 1]
-        x = (float(uv_a[0]) - Ka[0, 2] - Ka[0, 1] * y) / Ka[0, 0]
+        # plain floats past the two products: numpy's overhead on (2, 3) arrays was most of
+        # the time, and its element-wise arithmetic rounds as Python's does
+        (a00, a01, a02), (_, a11, a12), _ = cam_a.K.tolist()
+        (b00, b01, b02), (_, b11, b12), _ = cam_b.K.tolist()
+        y = (float(uv_a[1]) - a12) / a11
+        x = (float(uv_a[0]) - a02 - a01 * y) / a00
         M = cam_b.R @ cam_a.R.T
-        m = M @ np.array([x, y, 1.0])
-        c = cam_b.t - M @ cam_a.t
-        Xc = np.array([near, far])[:, None] * m[None] + c[None]  # (2, 3) in b's frame
-        z = np.maximum(Xc[:, 2], 1e-6)  # behind b: clamped onto the horizon, as there
-        xb, yb = Xc[:, 0] / z, Xc[:, 1] / z
-        uv = np.stack([Kb[0, 0] * xb + Kb[0, 1] * yb + Kb[0, 2], Kb[1, 1] * yb + Kb[1, 2]], 1)
-        p0, p1 = uv[0], uv[1]
+        m0, m1, m2 = (M @ np.array([x, y, 1.0])).tolist()
+        c0, c1, c2 = (cam_b.t - M @ cam_a.t).tolist()
+        uv = []
+        for depth in (near, far):  # the ray's points in b's frame, projected
+            z = max(depth * m2 + c2, 1e-6)  # behind b: clamped onto the horizon, as there
+            xb, yb = (depth * m0 + c0) / z, (depth * m1 + c1) / z
+            uv.append((b00 * xb + b01 * yb + b02, b11 * yb + b12))
+        (u0, v0), (u1, v1) = uv
+        du, dv = u1 - u0, v1 - v0
+        nd = max(math.hypot(du, dv), 1e-12)
+        return np.array([u0, v0]), np.array([du / nd, dv / nd])
     d = p1 - p0
     return p0, d / max(float(np.hypot(d[0], d[1])), 1e-12)
 
