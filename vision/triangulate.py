@@ -182,7 +182,7 @@ def triangulate_many(
         if cam.has_distortion:
             uv[:, i] = cam.undistort_pixels(uv[:, i])
     # DLT: the rows of each point's system (N, 2n, 4), each camera's rows normalised as in _dlt
-    P = np.stack([cam.P / np.linalg.norm(cam.K[0, 0]) for cam in cameras])  # (n, 3, 4)
+    P = np.stack([cam.P / abs(float(cam.K[0, 0])) for cam in cameras])  # (n, 3, 4)
     A = np.empty((N, 2 * n, 4))
     A[:, 0::2] = uv[..., 0:1] * P[None, :, 2] - P[None, :, 0]
     A[:, 1::2] = uv[..., 1:2] * P[None, :, 2] - P[None, :, 1]
@@ -201,14 +201,15 @@ def triangulate_many(
         r = np.empty((len(X), n, 2))
         r[..., 0] = K[:, 0, 0] * x + K[:, 0, 1] * y + K[:, 0, 2] - uv[..., 0]
         r[..., 1] = K[:, 1, 1] * y + K[:, 1, 2] - uv[..., 1]
+        # d(u, v) / d(camera point) (N, n, 2, 3), then through R in one product
         iz = 1 / z
-        dx = np.stack([iz, np.zeros_like(z), -x * iz], -1)
-        dy = np.stack([np.zeros_like(z), iz, -y * iz], -1)
-        J = np.empty((len(X), n, 2, 3))
-        J[..., 0, :] = np.einsum(
-            "pck,ckj->pcj", K[None, :, 0, 0, None] * dx + K[None, :, 0, 1, None] * dy, R
-        )
-        J[..., 1, :] = np.einsum("pck,ckj->pcj", K[None, :, 1, 1, None] * dy, R)
+        D = np.zeros((len(X), n, 2, 3))
+        D[..., 0, 0] = K[:, 0, 0] * iz
+        D[..., 0, 1] = K[:, 0, 1] * iz
+        D[..., 0, 2] = K[:, 0, 0] * (-x * iz) + K[:, 0, 1] * (-y * iz)
+        D[..., 1, 1] = K[:, 1, 1] * iz
+        D[..., 1, 2] = K[:, 1, 1] * (-y * iz)
+        J = np.einsum("pcak,ckj->pcaj", D, R)
         return r.reshape(len(X), 2 * n), J.reshape(len(X), 2 * n, 3)
 
     r, J = res_jac(X, uv)
