@@ -177,7 +177,7 @@ def test_illumination_normalisation_evens_brightness() -> None:
     assert abs(float(img[:, 40:120].mean()) - float(img[:, 200:280].mean())) / img.mean() > 0.9
 
 
-def test_component_boxes_from_contours_equal_the_labelling_statistics() -> None:
+def test_components_from_contours_equal_the_labelling_of_the_whole_mask() -> None:
     # blobs inside holes of others, diagonal-only contacts, pixels on the border
     rng = np.random.default_rng(3)
     for _ in range(20):
@@ -187,10 +187,18 @@ def test_component_boxes_from_contours_equal_the_labelling_statistics() -> None:
         m[24:36, 24:36] = 0
         m[28:31, 28:31] = 255
         n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
-        got_lab, boxes = _components(m)
-        assert np.array_equal(got_lab, lab)
-        assert [b[0] for b in boxes] == list(range(1, n))
-        assert [list(b[1:]) for b in boxes] == stats[1:, :4].tolist()
+        got = _components(m)
+        assert len(got) == n - 1
+        # each component once, with its box and its pixels; in raster order of first pixels
+        firsts = []
+        for x, y, crop in got:
+            h, w = crop.shape
+            j = int(lab[y : y + h, x : x + w][crop > 0][0])
+            assert [x, y, w, h] == stats[j, :4].tolist()
+            assert np.array_equal(crop > 0, lab[y : y + h, x : x + w] == j)
+            ys, xs = np.nonzero(lab == j)
+            firsts.append((int(ys[0]), int(xs[0])))
+        assert firsts == sorted(firsts) and len(set(firsts)) == n - 1
 
 
 def test_bad_input() -> None:

@@ -344,30 +344,27 @@ def _split_component(mask: U8Array, p: SplitParams) -> list[BoolArray]:
     return parts
 
 
-Box = tuple[int, int, int, int, int]  # (label, x, y, w, h)
+def _components(mask: U8Array) -> list[tuple[int, int, U8Array]]:
+    """8-connected components of a binary mask: per component, the top-left corner (x, y) of
+    its bounding box and its mask there (uint8 0 / 1), in raster order of their first pixels.
 
-
-def _components(mask: U8Array) -> tuple[npt.NDArray[np.int32], list[Box]]:
-    """8-connected components of a binary mask: labels, and per component (label, x, y, w, h).
-
-    The boxes come from the components' outer contours (one per component, the top level of
-    RETR_CCOMP): labelling with statistics costs 3x labelling alone on a mostly empty image.
+    Each component is found from its outer contour (one per component, the top level of
+    RETR_CCOMP) and labelled within that contour's bounding box alone: labelling the whole
+    image cost twice as much on a rose mask, and labelling with statistics three times more.
     """
-    n, labels = cv2.connectedComponentsWithAlgorithm(mask, 8, cv2.CV_32S, _CCL)
-    lab = np.asarray(labels, np.int32)
     contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-    outer = [c for c, h in zip(contours, hierarchy[0], strict=True) if h[3] < 0] if contours else []
-    if len(outer) != n - 1:  # (never seen; then the statistics the slow way)
-        stats = cv2.connectedComponentsWithStatsWithAlgorithm(mask, 8, cv2.CV_32S, _CCL)[2]
-        return lab, [
-            (j, int(x), int(y), int(w), int(h)) for j, (x, y, w, h, _) in enumerate(stats)
-        ][1:]
-    boxes: list[Box] = []
-    for c in outer:
-        x, y, w, h = cv2.boundingRect(c)
-        boxes.append((int(lab[c[0, 0, 1], c[0, 0, 0]]), x, y, w, h))
-    boxes.sort()
-    return lab, boxes
+    found: list[tuple[tuple[int, int], int, int, U8Array]] = []
+    for c, h in zip(contours, hierarchy[0] if contours else (), strict=True):
+        if h[3] >= 0:
+            continue  # a hole's boundary
+        x, y, w, hh = cv2.boundingRect(c)
+        _, lab = cv2.connectedComponentsWithAlgorithm(
+            mask[y : y + hh, x : x + w], 8, cv2.CV_32S, _CCL
+        )
+        px, py = int(c[0, 0, 0]), int(c[0, 0, 1])  # the contour starts at its first pixel
+        found.append(((py, px), x, y, (lab == lab[py - y, px - x]).view(np.uint8)))
+    found.sort(key=lambda f: f[0])
+    return [(x, y, crop) for _, x, y, crop in found]
 
 
 def regions_from_mask(
@@ -378,11 +375,9 @@ def regions_from_mask(
 ) -> tuple[Region, ...]:
     """Connected components of a binary mask, split into touching blobs, as regions; with
     `outline` (the mask before its closing, same shape), each region's `outline` from it."""
-    lab, boxes = _components(mask)
     min_area = max(split.min_area_px, int(split.min_area_frac * mask.shape[0] * mask.shape[1]))
     regions: list[Region] = []
-    for j, x, y, w, h in boxes:
-        crop = (lab[y : y + h, x : x + w] == j).astype(np.uint8)
+    for x, y, crop in _components(mask):
         area = cv2.countNonZero(crop)
         if area < min_area:
             continue
@@ -899,7 +894,6 @@ def _litchi_regions(
     normalisation lifts dark areas up to 6x, and there noise and coloured stray light (purple
     LEDs on leaves and hairs) pass for red.
     """
-    lab, boxes = _components(small)
     fg = small > 0
     dark = None
     if p.min_rel_brightness > 0 and fg.any():
@@ -908,10 +902,10 @@ def _litchi_regions(
     # the inscribed radius of each component at 1/f, and the image's fruit scale (the largest)
     dist = np.asarray(cv2.distanceTransform(small, cv2.DIST_L2, 3), np.float32)
     comps = []
-    for j, x, y, w, h in boxes:
-        crop = np.asarray(lab[y : y + h, x : x + w] == j, np.uint8)
+    for x, y, crop in _components(small):
         if cv2.countNonZero(crop) * f * f < min_area:
             continue
+        h, w = crop.shape
         comps.append((x, y, crop, cv2.minMaxLoc(dist[y : y + h, x : x + w], crop)[1]))
     scale = max((c[3] for c in comps), default=0.0)
     out: list[Region] = []
