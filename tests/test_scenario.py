@@ -21,6 +21,7 @@ SHIPPED = {
     "rose_low_light",
     "rose_multicam",
     "rose_multicam6",
+    "rose_vertical",
 }
 
 
@@ -50,6 +51,13 @@ def test_multicam6_is_two_layers_of_three() -> None:
     # 100 mm apart in a layer, the layers 120 mm apart, each camera above its partner
     assert np.allclose(np.linalg.norm(np.diff(c[:3], axis=0), axis=1), 0.1)
     assert np.allclose(np.linalg.norm(c[:3] - c[3:], axis=1), 0.12)
+
+
+def test_rose_vertical_is_a_pair_one_above_the_other() -> None:
+    poses = camera_poses(load_scenario("rose_vertical").cameras)
+    (_, top, _), (_, bottom, _) = poses
+    d = np.asarray(top) - np.asarray(bottom)
+    assert np.isclose(np.linalg.norm(d), 0.1) and abs(d[2]) > 0.99 * 0.1
 
 
 @pytest.mark.parametrize(

@@ -802,6 +802,31 @@ def test_a_bloom_wider_in_one_view_keeps_both_ends_unless_an_occluder_forms_one(
     assert abs(kept[0] - (ra.centroid[0] - 90.0)) < 0.4  # the leaf cut a's region: its centroid
 
 
+def test_the_ends_of_a_pair_one_above_the_other_keep_both_sides() -> None:
+    """Seen by a pair one above the other, an upright head's ends along the lines are its top
+    and bottom, whose outlines differ between views from different heights (here the head is
+    3.5 px taller in the lower view): the farther side alone would put the pixel over 1 px off
+    (`side_min_cos` 0: the rule of lines along the rows, where an occluder forms one side);
+    the median over both sides stays on the head's centre."""
+    rig = line_rig(2, 0.1, rows=2)  # cam0 100 mm above cam1: 90 px of disparity at 0.89 m
+    ims = []
+    for cv_, half in ((285, 18.0), (195, 19.75)):
+        im = np.full((480, 640, 3), (230, 200, 170), np.uint8)  # sky
+        cv2.ellipse(im, (320 * 16, cv_ * 16), (30 * 16, round(half * 16)), 0, 0, 360,
+                    (120, 60, 220), -1, cv2.LINE_AA, 4)  # fmt: skip
+        noise = np.random.default_rng(cv_).normal(0, 2.0, im.shape)
+        ims.append(np.clip(im + noise, 0, 255).astype(np.uint8))
+    ra, rb = segment_rose(ims[0]).regions[0], segment_rose(ims[1]).regions[0]
+    _, e = epipolar_direction(rig[0], rig[1], ra.centroid)
+    assert abs(e[0]) < 1e-6  # the lines run along the columns
+    both = silhouette_ends(rig[0], rig[1], ra, rb)
+    one = silhouette_ends(rig[0], rig[1], ra, rb, EdgeParams(side_min_cos=0.0))
+    assert one.one_side and not both.one_side
+    assert one.pixel is not None and both.pixel is not None
+    assert abs(one.pixel[1] - 195.0) > 1.0  # (up to 1.75 px on the middle lines)
+    assert abs(both.pixel[1] - 195.0) < 0.4
+
+
 def _caned_views(sliver_px: float, width_px: int = 8) -> list[np.ndarray]:
     """A bloom 30 px half-wide at u 360 in view a and 270 in view b (90 px of disparity) over a
     flat sky, behind a green cane `width_px` wide and 10 px nearer (100 px of disparity). In a

@@ -898,6 +898,11 @@ class EdgeParams:
         border_px: Ends within this distance of the image border are not used [px].
         min_samples: Fewer usable ends than this on both sides: keep the aligned pixel.
         side_gap_px: Side medians differing more than this: keep the farther side [px] ...
+        side_min_cos: ... where the lines run within acos(this) of the image rows: across
+            them (a pair one above the other) the ends are an upright head's top and bottom,
+            whose outlines come from different parts of the head in views from different
+            heights, so their disagreement does not tell an occluder's end, and the median
+            over both sides is kept (rose_vertical, docs/vision.md). 0: along any direction ...
         own_gap_px: ... unless they differ by at most this and the texture just outside the
             nearer side does not move with it (`outside_shift`): then both sides are the
             bloom's own outline, whose width differs between the views (a tilted head seen
@@ -944,6 +949,7 @@ class EdgeParams:
     border_px: float = 1.5
     min_samples: int = 6
     side_gap_px: float = 2.5
+    side_min_cos: float = 0.7071
     own_gap_px: float = 4.0
     own_margin_px: float = 1.0
     outside_px: tuple[float, float] = (3.0, 10.0)
@@ -1160,7 +1166,7 @@ def silhouette_ends(
     if len(near_side) >= p.min_samples and len(far_side) >= p.min_samples:
         m_lo, m_hi = _median(near_side), _median(far_side)
         gap = abs(m_lo - m_hi)
-        if gap > p.side_gap_px:
+        if gap > p.side_gap_px and abs(float(e[0])) >= p.side_min_cos:
             nearer = 0 if m_lo < m_hi else 1  # an occluder's end is nearer: smaller shift
             own = False
             if views is not None and gap <= p.own_gap_px:
