@@ -9,7 +9,7 @@ its absolute value, and its signed mean: the bias, + = targets too deep).
 
 Usage:
     python scripts/bench_vision.py scenes DIR [DIR ...] [--methods epipolar,ncc,multi]
-        [--param FIELD=VALUE ...]
+        [--param FIELD=VALUE ...] [--turn]
     python scripts/bench_vision.py realdata [--root tests/fixtures/tomato_plant_factory]
     python scripts/bench_vision.py timing DIR [DIR ...] [--repeat 30] [--methods epipolar]
     python scripts/bench_vision.py fruit2d DIR [DIR ...]
@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from sim.vision_score import MATCH_RADIUS_M, score, units
-from vision.camera import Rig
+from vision.camera import Camera, Rig
 from vision.pipeline import PipelineParams, resolve_method, run_pipeline
 from vision.segment import SEGMENTERS, rose_mask
 
@@ -50,6 +50,26 @@ def load_scene(d: Path) -> tuple[Rig, list[np.ndarray], list[dict], str]:
     return rig, images, truth, _crop(truth)
 
 
+# camera frame (x, y, z) -> (-y, x, z): the camera turned a quarter turn about its axis
+_QUARTER = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+def turned(rig: Rig, images: list[np.ndarray]) -> tuple[Rig, list[np.ndarray]]:
+    """The same views from the cameras turned a quarter turn about their optical axes: each
+    image rotated clockwise (`cv2.ROTATE_90_CLOCKWISE`, pixel (u, v) -> (H - 1 - v, u)) and its
+    camera's K, R, t with it (zero skew and distortion); a rig on its side, the views unchanged."""
+    cams = []
+    for c in rig.cameras:
+        if c.has_distortion or c.K[0, 1] != 0.0:
+            raise SystemExit(f"--turn: camera {c.name} has skew or distortion")
+        K = np.array([[c.K[1, 1], 0.0, c.height - 1 - c.K[1, 2]], [0.0, c.K[0, 0], c.K[0, 2]],
+                      [0.0, 0.0, 1.0]])  # fmt: skip
+        cams.append(
+            Camera(c.name, c.height, c.width, K, _QUARTER @ c.R, _QUARTER @ c.t, c.dist.copy())
+        )
+    return Rig(tuple(cams)), [cv2.rotate(im, cv2.ROTATE_90_CLOCKWISE) for im in images]
+
+
 def _crop(truth: list[dict]) -> str:
     """A scene's crop from its truth records (litchi units hold fruit)."""
     return "litchi" if any(b.get("fruit_positions") for b in truth) else "rose"
@@ -62,14 +82,18 @@ def bench_scenes(
     params: PipelineParams | None = None,
     cameras: list[int] | None = None,
     level: str = "unit",
+    turn: bool = False,
 ) -> dict[str, dict[str, float]]:
     """Aggregate figures per (scene group, method); `cameras` keeps a subset of the rig.
 
-    `level="fruit"` scores litchi scenes per fruit instead of per cluster (see `units`).
+    `level="fruit"` scores litchi scenes per fruit instead of per cluster (see `units`);
+    `turn` localises in the views of the rig turned on its side (`turned`).
     """
     rows: dict[str, dict[str, float]] = {}
     for d in dirs:
         rig, images, truth, crop = load_scene(d)
+        if turn:
+            rig, images = turned(rig, images)
         if cameras is not None:
             rig = rig.subset(cameras)
             images = [images[c] for c in cameras]
@@ -84,6 +108,8 @@ def bench_scenes(
             tp = np.array([t.position for t in loc.targets]).reshape(-1, 3)
             s = score(tp, pos, seen)
             key = f"{group} [{len(rig)} cams] {m}{'' if align else ' (no align)'}"
+            if turn:
+                key += " turned"
             if level == "fruit" and crop == "litchi":
                 key += " per fruit"
             # depth error along camera 0's axis of each found unit's nearest target [mm] (+: deep)
@@ -439,6 +465,9 @@ def main(argv: list[str] | None = None) -> int:
         help="a PipelineParams field (number, true/false or none), repeatable",
     )
     s.add_argument(
+        "--turn", action="store_true", help="the views of the rig turned a quarter on its side"
+    )
+    s.add_argument(
         "--level",
         choices=("unit", "fruit"),
         default="unit",
@@ -469,7 +498,7 @@ def main(argv: list[str] | None = None) -> int:
         cams = [int(c) for c in a.cameras.split(",")] if a.cameras else None
         fields = _params(a.param)
         pp = PipelineParams(**fields) if fields else None
-        rows = bench_scenes(a.dirs, a.methods.split(","), not a.no_align, pp, cams, a.level)
+        rows = bench_scenes(a.dirs, a.methods.split(","), not a.no_align, pp, cams, a.level, a.turn)
         print_scene_rows(rows)
     elif a.what == "realdata":
         bench_realdata(a.root)

@@ -809,14 +809,7 @@ def test_the_ends_of_a_pair_one_above_the_other_keep_both_sides() -> None:
     (`side_min_cos` 0: the rule of lines along the rows, where an occluder forms one side);
     the median over both sides stays on the head's centre."""
     rig = line_rig(2, 0.1, rows=2)  # cam0 100 mm above cam1: 90 px of disparity at 0.89 m
-    ims = []
-    for cv_, half in ((285, 18.0), (195, 19.75)):
-        im = np.full((480, 640, 3), (230, 200, 170), np.uint8)  # sky
-        cv2.ellipse(im, (320 * 16, cv_ * 16), (30 * 16, round(half * 16)), 0, 0, 360,
-                    (120, 60, 220), -1, cv2.LINE_AA, 4)  # fmt: skip
-        noise = np.random.default_rng(cv_).normal(0, 2.0, im.shape)
-        ims.append(np.clip(im + noise, 0, 255).astype(np.uint8))
-    ra, rb = segment_rose(ims[0]).regions[0], segment_rose(ims[1]).regions[0]
+    ra, rb = _heads_one_above_the_other(30.0, (18.0, 19.75))
     _, e = epipolar_direction(rig[0], rig[1], ra.centroid)
     assert abs(e[0]) < 1e-6  # the lines run along the columns
     both = silhouette_ends(rig[0], rig[1], ra, rb)
@@ -825,6 +818,23 @@ def test_the_ends_of_a_pair_one_above_the_other_keep_both_sides() -> None:
     assert one.pixel is not None and both.pixel is not None
     assert abs(one.pixel[1] - 195.0) > 1.0  # (up to 1.75 px on the middle lines)
     assert abs(both.pixel[1] - 195.0) < 0.4
+    # a head taller than wide in the image (a camera on its side): the lines run along its long
+    # axis, its ends are its sides, and the farther side is kept as for a pair along the rows
+    ra, rb = _heads_one_above_the_other(18.0, (30.0, 31.75))
+    assert silhouette_ends(rig[0], rig[1], ra, rb).one_side
+
+
+def _heads_one_above_the_other(half_w: float, half_h: tuple[float, float]) -> tuple[Region, Region]:
+    """A head (half-width `half_w`, half-height `half_h` in each view) at v 285 in the upper view
+    and 195 in the lower one, over a flat sky: the two views' regions."""
+    ims = []
+    for cv_, half in zip((285, 195), half_h, strict=True):
+        im = np.full((480, 640, 3), (230, 200, 170), np.uint8)  # sky
+        cv2.ellipse(im, (320 * 16, cv_ * 16), (round(half_w * 16), round(half * 16)), 0, 0, 360,
+                    (120, 60, 220), -1, cv2.LINE_AA, 4)  # fmt: skip
+        noise = np.random.default_rng(cv_).normal(0, 2.0, im.shape)
+        ims.append(np.clip(im + noise, 0, 255).astype(np.uint8))
+    return segment_rose(ims[0]).regions[0], segment_rose(ims[1]).regions[0]
 
 
 def _caned_views(sliver_px: float, width_px: int = 8) -> list[np.ndarray]:

@@ -12,9 +12,12 @@ import pytest
 from vision.errors import VisionError
 from vision.segment import (
     LitchiParams,
+    SplitParams,
     _components,
     fill_holes,
+    long_axis,
     normalize_illumination,
+    regions_from_mask,
     rose_mask,
     segment,
     segment_litchi,
@@ -199,6 +202,15 @@ def test_components_from_contours_equal_the_labelling_of_the_whole_mask() -> Non
             ys, xs = np.nonzero(lab == j)
             firsts.append((int(ys[0]), int(xs[0])))
         assert firsts == sorted(firsts) and len(set(firsts)) == n - 1
+
+
+def test_the_long_axis_of_a_region_follows_its_outline() -> None:
+    for angle in (0.0, 30.0, 90.0, 135.0):
+        m = np.zeros((120, 120), np.uint8)
+        cv2.ellipse(m, (60, 60), (40, 15), angle, 0, 360, 255, -1)
+        (r,) = regions_from_mask(m, SplitParams(min_area_px=10))
+        a = np.deg2rad(angle)  # OpenCV's angle turns from +u towards +v
+        assert abs(abs(float(long_axis(r) @ [np.cos(a), np.sin(a)])) - 1.0) < 1e-3
 
 
 def test_bad_input() -> None:

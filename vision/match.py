@@ -30,7 +30,7 @@ from scipy.optimize import linear_sum_assignment
 
 from vision.camera import Camera, FloatArray, Rig
 from vision.errors import VisionError
-from vision.segment import Region, Segmentation, U8Array
+from vision.segment import Region, Segmentation, U8Array, long_axis
 
 
 @dataclass(frozen=True)
@@ -898,8 +898,9 @@ class EdgeParams:
         border_px: Ends within this distance of the image border are not used [px].
         min_samples: Fewer usable ends than this on both sides: keep the aligned pixel.
         side_gap_px: Side medians differing more than this: keep the farther side [px] ...
-        side_min_cos: ... where the lines run within acos(this) of the image rows: across
-            them (a pair one above the other) the ends are an upright head's top and bottom,
+        side_min_cos: ... where the lines run within acos(this) of the image rows or of a's
+            long axis (`vision.segment.long_axis`): across both (a pair one above the other
+            seeing a side-on head, wider than tall) the ends are the head's top and bottom,
             whose outlines come from different parts of the head in views from different
             heights, so their disagreement does not tell an occluder's end, and the median
             over both sides is kept (rose_vertical, docs/vision.md). 0: along any direction ...
@@ -1166,7 +1167,9 @@ def silhouette_ends(
     if len(near_side) >= p.min_samples and len(far_side) >= p.min_samples:
         m_lo, m_hi = _median(near_side), _median(far_side)
         gap = abs(m_lo - m_hi)
-        if gap > p.side_gap_px and abs(float(e[0])) >= p.side_min_cos:
+        # (across the rows and across the head's long axis: its top and bottom, see side_min_cos)
+        along = max(abs(float(e[0])), abs(float(long_axis(ra) @ e)))
+        if gap > p.side_gap_px and along >= p.side_min_cos:
             nearer = 0 if m_lo < m_hi else 1  # an occluder's end is nearer: smaller shift
             own = False
             if views is not None and gap <= p.own_gap_px:

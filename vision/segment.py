@@ -720,6 +720,14 @@ def _upscale_mask(
     return up[by : by + bh, bx : bx + bw], ox + cx0 + bx, oy + cy0 + by
 
 
+def long_axis(r: Region) -> FloatArray:
+    """The unit direction (2,) of a region's long axis in the image, from its mask's second
+    moments (for a round region, whichever way they lean)."""
+    mo = cv2.moments(r.mask.view(np.uint8), binaryImage=True)
+    angle = 0.5 * math.atan2(2.0 * mo["mu11"], mo["mu20"] - mo["mu02"])
+    return np.array([math.cos(angle), math.sin(angle)])
+
+
 def _region(mask: BoolArray, x0: int, y0: int) -> Region | None:
     """The region of a bool crop whose top-left pixel is (x0, y0) (cut to its bounding box)."""
     m = mask.astype(np.uint8)
