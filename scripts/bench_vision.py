@@ -32,7 +32,8 @@ import cv2
 import numpy as np
 
 from sim.vision_score import MATCH_RADIUS_M, score, units
-from vision.camera import Camera, Rig
+from vision.camera import Rig
+from vision.errors import VisionError
 from vision.pipeline import PipelineParams, resolve_method, run_pipeline
 from vision.segment import SEGMENTERS, rose_mask
 
@@ -50,24 +51,14 @@ def load_scene(d: Path) -> tuple[Rig, list[np.ndarray], list[dict], str]:
     return rig, images, truth, _crop(truth)
 
 
-# camera frame (x, y, z) -> (-y, x, z): the camera turned a quarter turn about its axis
-_QUARTER = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-
-
 def turned(rig: Rig, images: list[np.ndarray]) -> tuple[Rig, list[np.ndarray]]:
-    """The same views from the cameras turned a quarter turn about their optical axes: each
-    image rotated clockwise (`cv2.ROTATE_90_CLOCKWISE`, pixel (u, v) -> (H - 1 - v, u)) and its
-    camera's K, R, t with it (zero skew and distortion); a rig on its side, the views unchanged."""
-    cams = []
-    for c in rig.cameras:
-        if c.has_distortion or c.K[0, 1] != 0.0:
-            raise SystemExit(f"--turn: camera {c.name} has skew or distortion")
-        K = np.array([[c.K[1, 1], 0.0, c.height - 1 - c.K[1, 2]], [0.0, c.K[0, 0], c.K[0, 2]],
-                      [0.0, 0.0, 1.0]])  # fmt: skip
-        cams.append(
-            Camera(c.name, c.height, c.width, K, _QUARTER @ c.R, _QUARTER @ c.t, c.dist.copy())
-        )
-    return Rig(tuple(cams)), [cv2.rotate(im, cv2.ROTATE_90_CLOCKWISE) for im in images]
+    """The same views from the cameras turned a quarter clockwise about their optical axes
+    (`Camera.turned`): a rig on its side."""
+    try:
+        out = rig.turned()
+    except VisionError as exc:
+        raise SystemExit(f"--turn: {exc}") from None
+    return out, [cv2.rotate(im, cv2.ROTATE_90_CLOCKWISE) for im in images]
 
 
 def _crop(truth: list[dict]) -> str:

@@ -46,6 +46,32 @@ def test_centre_and_behind_camera() -> None:
     assert np.all(np.isnan(cam.project(behind[None])))
 
 
+@pytest.mark.parametrize("clockwise", [True, False])
+def test_a_turned_camera_sees_the_turned_image(clockwise: bool) -> None:
+    cam = _cam()
+    cam = Camera(cam.name, 640, 480, np.array([[800.0, 0, 330.2], [0, 790.0, 235.7], [0, 0, 1]]),
+                 cam.R, cam.t)  # fmt: skip
+    rng = np.random.default_rng(2)
+    X = rng.uniform([-0.3, -0.2, 0.3], [0.3, 0.2, 0.9], size=(30, 3))
+    uv, turned = cam.project(X), cam.turned(clockwise)
+    assert (turned.width, turned.height) == (480, 640)
+    # where cv2.rotate takes each pixel
+    img = np.zeros((480, 640), np.uint8)
+    img[200, 100] = 255
+    code = cv2.ROTATE_90_CLOCKWISE if clockwise else cv2.ROTATE_90_COUNTERCLOCKWISE
+    (v,), (u,) = np.nonzero(cv2.rotate(img, code))
+    expect = (479 - 200, 100) if clockwise else (200, 639 - 100)
+    assert (int(u), int(v)) == expect
+    moved = np.stack([479 - uv[:, 1], uv[:, 0]] if clockwise else [uv[:, 1], 639 - uv[:, 0]], 1)
+    np.testing.assert_allclose(turned.project(X), moved, atol=1e-9)
+    # turning back is the camera itself
+    back = turned.turned(not clockwise)
+    np.testing.assert_allclose(back.K, cam.K, atol=1e-12)
+    np.testing.assert_allclose(back.R, cam.R, atol=1e-12)
+    with pytest.raises(VisionError, match="distortion"):
+        _cam((0.1, 0.0, 0.0, 0.0, 0.0)).turned()
+
+
 @pytest.mark.parametrize(
     ("field", "value", "msg"),
     [

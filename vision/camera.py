@@ -210,6 +210,25 @@ class Camera:
                 & (pts[:, 1] <= self.height - 0.5 - margin)
             )
 
+    def turned(self, clockwise: bool = True) -> Camera:
+        """This camera turned a quarter about its optical axis, with its image turned the same
+        way (`cv2.rotate` ROTATE_90_CLOCKWISE: pixel (u, v) -> (H - 1 - v, u); counter-clockwise:
+        (u, v) -> (v, W - 1 - u)): a camera mounted on its side, turned upright. Zero skew and
+        distortion only (VisionError otherwise)."""
+        if self.has_distortion or self.K[0, 1] != 0.0:
+            raise VisionError(
+                f"camera {self.name!r}: only a camera without skew or distortion turns"
+            )
+        (fx, _, cx), (_, fy, cy), _ = self.K.tolist()
+        if clockwise:  # camera frame (x, y, z) -> (-y, x, z)
+            Q = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+            c = (self.height - 1 - cy, cx)
+        else:  # (x, y, z) -> (y, -x, z)
+            Q = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+            c = (cy, self.width - 1 - cx)
+        K = np.array([[fy, 0.0, c[0]], [0.0, fx, c[1]], [0.0, 0.0, 1.0]])
+        return Camera(self.name, self.height, self.width, K, Q @ self.R, Q @ self.t)
+
     def check_image(self, image: npt.NDArray[Any], what: str = "image") -> None:
         """Raise VisionError if an image's size does not match this camera."""
         if image.ndim < 2 or image.shape[0] != self.height or image.shape[1] != self.width:
@@ -295,6 +314,10 @@ class Rig:
     def subset(self, indices: Sequence[int]) -> Rig:
         """A rig of the given cameras, in the given order."""
         return Rig(tuple(self.cameras[i] for i in indices))
+
+    def turned(self, clockwise: bool = True) -> Rig:
+        """Every camera turned a quarter about its optical axis (`Camera.turned`)."""
+        return Rig(tuple(c.turned(clockwise) for c in self.cameras))
 
     def check_images(self, images: Sequence[npt.NDArray[Any]]) -> None:
         """Raise VisionError unless there is one image of the right size per camera."""
