@@ -216,9 +216,7 @@ class Camera:
         (u, v) -> (v, W - 1 - u)): a camera mounted on its side, turned upright. Zero skew and
         distortion only (VisionError otherwise)."""
         if self.has_distortion or self.K[0, 1] != 0.0:
-            raise VisionError(
-                f"camera {self.name!r}: only a camera without skew or distortion turns"
-            )
+            raise VisionError(f"camera {self.name!r} has skew or distortion: it cannot be turned")
         (fx, _, cx), (_, fy, cy), _ = self.K.tolist()
         if clockwise:  # camera frame (x, y, z) -> (-y, x, z)
             Q = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])

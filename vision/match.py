@@ -1167,9 +1167,10 @@ def silhouette_ends(
     if len(near_side) >= p.min_samples and len(far_side) >= p.min_samples:
         m_lo, m_hi = _median(near_side), _median(far_side)
         gap = abs(m_lo - m_hi)
-        # (across the rows and across the head's long axis: its top and bottom, see side_min_cos)
-        along = max(abs(float(e[0])), abs(float(long_axis(ra) @ e)))
-        if gap > p.side_gap_px and along >= p.side_min_cos:
+        # not across both the rows and the head's long axis (its top and bottom: side_min_cos)
+        c = p.side_min_cos
+        along = abs(float(e[0])) >= c or abs(float(long_axis(ra) @ e)) >= c
+        if gap > p.side_gap_px and along:
             nearer = 0 if m_lo < m_hi else 1  # an occluder's end is nearer: smaller shift
             own = False
             if views is not None and gap <= p.own_gap_px:
