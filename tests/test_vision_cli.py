@@ -99,6 +99,7 @@ def _bad_rig(tmp_path: Path, scene_dir: Path, edit: str) -> Path:
         ("rig_not_json", "not valid JSON"),
         ("rig_missing_file", "cannot read rig"),
         ("fused_on_a_pair", "needs three or more cameras"),
+        ("bad_unit_radius", "--unit-radius-mm must be a positive length"),
     ],
 )
 def test_localize_bad_input_exit_2(
@@ -126,6 +127,8 @@ def test_localize_bad_input_exit_2(
             "--json", str(tmp_path / "o.json")]  # fmt: skip
     if case == "fused_on_a_pair":
         argv += ["--method", "fused"]
+    if case == "bad_unit_radius":
+        argv += ["--unit-radius-mm", "-3"]
     rc, _, err = _run(argv, capsys)
     assert rc == 2
     lines = err.strip().splitlines()

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from vision.camera import Rig
+from vision.errors import VisionError
 from vision.match import (
     AlignParams,
     EdgeParams,
@@ -335,6 +336,28 @@ def _side_by_side_merged(edges: bool) -> tuple[list[float], list[float]]:
         return [float(np.linalg.norm(centres - t.position, axis=1).min()) for t in targets]
 
     return found(False), found(True)
+
+
+def test_a_larger_variety_is_one_target_a_bloom_when_its_size_is_given() -> None:
+    """A bloom of 50 mm radius (the default variety's are 26-36 mm) is too large for one
+    default bloom: it is cut as two merged ones, or dropped. Given the variety's radius, the
+    size checks scale with it and the bloom is one target on its centre."""
+    bloom = Sphere(np.array([0.0, 0.95, 0.0]), 0.05, hsv_to_bgr(340, 0.7, 0.9), 0.0)
+    light = np.array([0.0, -1.0, 0.5]) / np.sqrt(1.25)
+    scene = Scene("rose", (bloom,), (), light, 0.9, 0.35, hsv_to_bgr(40, 0.35, 0.3))
+    rig = line_rig(2, 0.1)
+    images = [v.image for v in render_rig(scene, rig, np.random.default_rng(0))]
+
+    def errors(radius: float | None) -> list[float]:
+        params = PipelineParams(unit_radius_m=radius)
+        targets = run_pipeline(images, rig, "rose", params=params).targets
+        return [float(np.linalg.norm(t.position - bloom.centre)) for t in targets]
+
+    assert not (len(default := errors(None)) == 1 and default[0] < 0.01), default
+    (err,) = errors(0.05)  # (measured 1.6 mm)
+    assert err < 0.01
+    with pytest.raises(VisionError, match="unit_radius_m"):
+        errors(-0.01)
 
 
 def test_two_blooms_merged_in_both_views_give_two_targets() -> None:

@@ -155,11 +155,19 @@ class PipelineParams:
             disparity steps between two blooms one above the other (`Match.depth_step`) is
             cut at the step instead, whatever its size (`_split_stacked`). None: the crop's
             default (`SPLIT_MERGED`).
+        unit_radius_m: The radius of the crop's unit (a rose bloom, a litchi fruit) [m], for a
+            variety other than the default's (`UNIT_RADIUS_M`): the checks that are sizes
+            (`max_size_m` and `min_size_m` when left to the crop's default, the cut-bloom fit's
+            radius prior, the halves' separation `SPLIT_MIN_SEP_M`) scale with it. None: the
+            crop's default.
         centre_behind_m: Move each target this far back along the ray from its cameras'
             mean centre [m]: the triangulated point is that of the outline the cameras see,
             and a bloom's outline is widest at its splayed outer petals, above the head's
             centre and, the head facing up and towards the rig, nearer than it. None: the
             crop's default (`CENTRE_BEHIND_M`).
+        split_min_sep_m: A half of a merged region nearer than this to its other half or to
+            a target of its own is one bloom with it (`SPLIT_MIN_SEP_M`) [m]; None: the
+            default, scaled by `unit_radius_m`.
     """
 
     max_reprojection_px: float = 4.0
@@ -179,7 +187,9 @@ class PipelineParams:
     max_fits: int = 1
     fit_below_solidity: float = 0.0
     split_merged: bool | None = None
+    unit_radius_m: float | None = None
     centre_behind_m: float | None = None
+    split_min_sep_m: float | None = None
 
 
 # Per crop, the defaults of PipelineParams.edges / max_size_m / max_border_frac / fit_cut
@@ -209,6 +219,10 @@ MIN_SIZE_M: Mapping[str, float] = {"rose": 0.018, "litchi": 0.009}
 # (16-31), 3.92 -> 3.65 mm over 0-63 (docs/vision.md). Litchi: not applied (per-fruit bias
 # -1.2 to -1.9 mm against ~7 mm of per-fruit error: no gain).
 CENTRE_BEHIND_M: Mapping[str, float] = {"rose": 0.0015, "litchi": 0.0}
+
+# Per crop, the unit radius the size checks were set for [m]: the middle of the default plants'
+# bloom / fruit radii (rose 26-36 mm, litchi 14-18 mm; sim.scenario) (`unit_radius_m`).
+UNIT_RADIUS_M: Mapping[str, float] = {"rose": 0.031, "litchi": 0.016}
 
 # Per crop, the default of PipelineParams.split_merged (docs/vision.md).
 SPLIT_MERGED: Mapping[str, bool] = {"rose": True, "litchi": False}
@@ -279,12 +293,20 @@ def run_pipeline(
     p = params or PipelineParams()
     m = resolve_method(crop, method, len(rig))
     edges, max_size, max_border, fit_cut = CROP_CHECKS[crop]
+    # a variety of other size: the checks that are sizes scale with its unit (x 1: the defaults)
+    scale = 1.0 if p.unit_radius_m is None else p.unit_radius_m / UNIT_RADIUS_M[crop]
+    if not scale > 0 or not np.isfinite(scale):
+        raise VisionError(f"unit_radius_m must be a positive length, got {p.unit_radius_m}")
+    lo, hi = p.bloom_fit.radius_m
     p = replace(
         p,
         edges=edges if p.edges is None else p.edges,
-        max_size_m=max_size if p.max_size_m is None else p.max_size_m,
+        max_size_m=max_size * scale if p.max_size_m is None else p.max_size_m,
+        min_size_m=MIN_SIZE_M[crop] * scale if p.min_size_m is None else p.min_size_m,
         max_border_frac=max_border if p.max_border_frac is None else p.max_border_frac,
         fit_cut=fit_cut if p.fit_cut is None else p.fit_cut,
+        bloom_fit=replace(p.bloom_fit, radius_m=(lo * scale, hi * scale)),
+        split_min_sep_m=SPLIT_MIN_SEP_M * scale if p.split_min_sep_m is None else p.split_min_sep_m,
     )
     if len(rig) < 2:
         raise VisionError("localize needs a rig of at least two cameras")
@@ -348,6 +370,7 @@ def _localize(
     t1 = time.perf_counter()
     split_merged = SPLIT_MERGED[crop] if p.split_merged is None else p.split_merged
     min_size = MIN_SIZE_M[crop] if p.min_size_m is None else p.min_size_m
+    sep = SPLIT_MIN_SEP_M if p.split_min_sep_m is None else p.split_min_sep_m
     # with the cut-bloom fit, the border check applies only to targets the fit cannot centre
     p_check = replace(p, max_border_frac=np.inf) if p.fit_cut else p
     # with the ends giving the disparity, the alignment only measures the agreement: coarser
@@ -424,9 +447,7 @@ def _localize(
     # A half of a merged region that lies on a bloom matched on its own is that bloom again.
     whole = [np.asarray(t.position) for t, *_ in found]
     found += [
-        h
-        for h in halves
-        if all(np.linalg.norm(np.asarray(h[0].position) - q) > SPLIT_MIN_SEP_M for q in whole)
+        h for h in halves if all(np.linalg.norm(np.asarray(h[0].position) - q) > sep for q in whole)
     ]
     # A weak match stays when an accepted target stands beside it, or when it stands alone.
     strong = [(t, z) for t, _, z, weak in found if not weak]
@@ -642,7 +663,8 @@ def _split_merged(
     if not best:
         return []
     out = _half_targets(cams, mt.cameras, best, 0, p)
-    if len(out) == 2 and np.linalg.norm(out[0][0].position - out[1][0].position) < SPLIT_MIN_SEP_M:
+    sep = SPLIT_MIN_SEP_M if p.split_min_sep_m is None else p.split_min_sep_m
+    if len(out) == 2 and np.linalg.norm(out[0][0].position - out[1][0].position) < sep:
         return [(Target(tri.position, mt.cameras, mt.pixels, tri.rms_px), depths)]
     return out
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +35,13 @@ def register(subparsers: Any) -> None:
         choices=METHODS,
         default=None,
         help="matching method (default per crop and camera count; fused needs 3+ cameras)",
+    )
+    p.add_argument(
+        "--unit-radius-mm",
+        type=float,
+        default=None,
+        help="radius of a bloom / fruit of the variety in the images [mm] (default: the crop's,"
+        " rose 31, litchi 16); the size checks scale with it",
     )
     p.add_argument("--json", type=Path, required=True, help="output JSON")
     p.add_argument("--overlay", type=Path, default=None, help="write annotated images here")
@@ -104,12 +112,17 @@ def run_localize(args: argparse.Namespace) -> int:
     import cv2
 
     from vision.camera import Rig
+    from vision.errors import VisionError
     from vision.overlay import draw_localization
-    from vision.pipeline import answer, run_pipeline
+    from vision.pipeline import PipelineParams, answer, run_pipeline
 
+    radius = None if args.unit_radius_mm is None else args.unit_radius_mm / 1000.0
+    if radius is not None and not (radius > 0 and math.isfinite(radius)):
+        raise VisionError(f"--unit-radius-mm must be a positive length, got {args.unit_radius_mm}")
     rig = Rig.load(args.rig)
     images = [_read_image(p) for p in args.images]
-    loc = run_pipeline(images, rig, args.crop, args.method)  # checks count and sizes
+    params = PipelineParams(unit_radius_m=radius)
+    loc = run_pipeline(images, rig, args.crop, args.method, params)  # checks count and sizes
     _write_json(args.json, answer(loc))
     if args.overlay is not None:
         out = _overlay_dir(args.overlay)
