@@ -97,6 +97,9 @@ class CameraConfig(_Section):
         fovy_deg: Vertical field of view [deg]; 33.4 deg gives f = 800 px at 480 rows.
         position_m: Centre of the rig in the world frame [m].
         look_at_m: Point the rig looks at, in the world frame [m].
+        converge: Aim every camera at `look_at_m` (toed in) instead of all along the rig's
+            axis: the views then share the scene around that point, at the cost of rows
+            that are no longer epipolar lines.
         clipper_camera: Add a camera on the clipper (not part of the stereo rig).
         shadows: Render shadows in perception images (realism; costs time on llvmpipe).
         msaa: Render with 4x multisampling (anti-aliased edges; 1.7x the render time of a
@@ -114,6 +117,7 @@ class CameraConfig(_Section):
     fovy_deg: float = Field(33.4, gt=5.0, lt=150.0)
     position_m: Vec3 = (-0.3, 0.0, 0.8)
     look_at_m: Vec3 = (0.62, 0.0, 0.75)
+    converge: bool = False
     clipper_camera: bool = False
     shadows: bool = True
     msaa: bool = False

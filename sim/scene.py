@@ -209,37 +209,44 @@ def _add_lights(root: mjcf.RootElement, cfg: LightingConfig, rng: np.random.Gene
     return float(intensity)
 
 
+def _axes(forward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The right and up axes of a camera looking along `forward` with its rows level."""
+    forward = forward / np.linalg.norm(forward)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    if np.linalg.norm(right) < 1e-6:
+        raise SceneError("cameras.look_at_m is straight above or below the rig; tilt it")
+    right /= np.linalg.norm(right)
+    return right, np.cross(right, forward)
+
+
 def camera_poses(cfg: CameraConfig) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """(name, position, xyaxes) of each rig camera, all parallel, looking at `look_at_m`.
+    """(name, position, xyaxes) of each rig camera, looking at `look_at_m`: all parallel to the
+    rig's axis, or with `converge` each aimed at it.
 
     Stereo: "left" and "right", `baseline_mm` apart along the camera x axis. Multi: layers one
     above another (`layer_spacing_mm`, each `layer_depth_mm` farther back), cameras in a layer
     `baseline_mm` apart, named cam0..cam{n-1} from the top layer, left to right.
     """
-    centre = np.array(cfg.position_m)
-    forward = np.array(cfg.look_at_m) - centre
-    forward /= np.linalg.norm(forward)
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    if np.linalg.norm(right) < 1e-6:
-        raise SceneError("cameras.look_at_m is straight above or below the rig; tilt it")
-    right /= np.linalg.norm(right)
-    up = np.cross(right, forward)
-    xyaxes = np.concatenate([right, up])
+    centre, target = np.array(cfg.position_m), np.array(cfg.look_at_m)
+    forward = (target - centre) / np.linalg.norm(target - centre)
+    right, up = _axes(forward)
     b = cfg.baseline_mm / 1000.0
     if cfg.layout == "stereo":
-        return [
-            ("left", centre - 0.5 * b * right, xyaxes),
-            ("right", centre + 0.5 * b * right, xyaxes),
-        ]
-    per_layer = np.array_split(np.arange(cfg.count), cfg.layers)
-    poses = []
-    for layer, idx in enumerate(per_layer):
-        dz = (0.5 * (cfg.layers - 1) - layer) * cfg.layer_spacing_mm / 1000.0
-        back = layer * cfg.layer_depth_mm / 1000.0
-        for k, i in enumerate(idx):
-            dx = (k - 0.5 * (len(idx) - 1)) * b
-            poses.append((f"cam{i}", centre + dx * right + dz * up - back * forward, xyaxes))
-    return poses
+        places = [("left", centre - 0.5 * b * right), ("right", centre + 0.5 * b * right)]
+    else:
+        places = []
+        per_layer = np.array_split(np.arange(cfg.count), cfg.layers)
+        for layer, idx in enumerate(per_layer):
+            dz = (0.5 * (cfg.layers - 1) - layer) * cfg.layer_spacing_mm / 1000.0
+            back = layer * cfg.layer_depth_mm / 1000.0
+            for k, i in enumerate(idx):
+                dx = (k - 0.5 * (len(idx) - 1)) * b
+                places.append((f"cam{i}", centre + dx * right + dz * up - back * forward))
+    parallel = np.concatenate([right, up])
+    return [
+        (name, pos, np.concatenate(_axes(target - pos)) if cfg.converge else parallel)
+        for name, pos in places
+    ]
 
 
 def _add_rig(root: mjcf.RootElement, cfg: CameraConfig) -> tuple[str, ...]:

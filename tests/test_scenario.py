@@ -60,6 +60,22 @@ def test_rose_vertical_is_a_pair_one_above_the_other() -> None:
     assert np.isclose(np.linalg.norm(d), 0.1) and abs(d[2]) > 0.99 * 0.1
 
 
+@pytest.mark.parametrize("name", ["rose_default", "rose_vertical", "rose_multicam"])
+def test_converged_cameras_aim_at_the_look_at_point(name: str) -> None:
+    cfg = load_scenario(name).cameras
+    target = np.array(cfg.look_at_m)
+    parallel = camera_poses(cfg)
+    toed = camera_poses(cfg.model_copy(update={"converge": True}))
+    for (n0, p0, ax0), (n1, p1, ax1) in zip(parallel, toed, strict=True):
+        assert n0 == n1 and np.allclose(p0, p1)  # the same places
+        right, up = ax1[:3], ax1[3:]
+        forward = np.cross(up, right)  # MuJoCo cameras look along -z = up x right
+        to_target = (target - p1) / np.linalg.norm(target - p1)
+        assert np.allclose(forward, to_target, atol=1e-9)
+        assert abs(right[2]) < 1e-12  # rows level
+    assert not np.allclose(parallel[0][2], toed[0][2])  # (the parallel axes miss it)
+
+
 @pytest.mark.parametrize(
     ("data", "key"),
     [
