@@ -66,7 +66,7 @@ def test_converged_cameras_aim_at_the_look_at_point(name: str) -> None:
     target = np.array(cfg.look_at_m)
     parallel = camera_poses(cfg)
     toed = camera_poses(cfg.model_copy(update={"converge": True}))
-    for (n0, p0, ax0), (n1, p1, ax1) in zip(parallel, toed, strict=True):
+    for (n0, p0, _), (n1, p1, ax1) in zip(parallel, toed, strict=True):
         assert n0 == n1 and np.allclose(p0, p1)  # the same places
         right, up = ax1[:3], ax1[3:]
         forward = np.cross(up, right)  # MuJoCo cameras look along -z = up x right
