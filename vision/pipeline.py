@@ -370,7 +370,7 @@ def _localize(
     t1 = time.perf_counter()
     split_merged = SPLIT_MERGED[crop] if p.split_merged is None else p.split_merged
     min_size = MIN_SIZE_M[crop] if p.min_size_m is None else p.min_size_m
-    sep = SPLIT_MIN_SEP_M if p.split_min_sep_m is None else p.split_min_sep_m
+    sep = _split_min_sep(p)
     # with the cut-bloom fit, the border check applies only to targets the fit cannot centre
     p_check = replace(p, max_border_frac=np.inf) if p.fit_cut else p
     # with the ends giving the disparity, the alignment only measures the agreement: coarser
@@ -663,10 +663,15 @@ def _split_merged(
     if not best:
         return []
     out = _half_targets(cams, mt.cameras, best, 0, p)
-    sep = SPLIT_MIN_SEP_M if p.split_min_sep_m is None else p.split_min_sep_m
-    if len(out) == 2 and np.linalg.norm(out[0][0].position - out[1][0].position) < sep:
+    apart = np.linalg.norm(out[0][0].position - out[1][0].position) if len(out) == 2 else np.inf
+    if apart < _split_min_sep(p):
         return [(Target(tri.position, mt.cameras, mt.pixels, tri.rms_px), depths)]
     return out
+
+
+def _split_min_sep(p: PipelineParams) -> float:
+    """`PipelineParams.split_min_sep_m` (`run_pipeline` resolves it; unresolved, the default)."""
+    return SPLIT_MIN_SEP_M if p.split_min_sep_m is None else p.split_min_sep_m
 
 
 def _split_stacked(
