@@ -10,9 +10,9 @@ deliberate change to the vision or the scenes (and commit the file with the chan
         [--workers 2]
 
 Defaults: rose_default 0:16, rose_low_light 0:24, rose_dense 0:24, litchi_default 0:24,
-rose_multicam 0:16, litchi_multicam 0:16, rose_vertical 0:16 (the long run); CI seeds
-rose_default 0:4, rose_low_light 0:4, rose_dense 0:2, litchi_default 0:4, rose_multicam 0:2,
-litchi_multicam 0:2, rose_vertical 0:2.
+rose_multicam 0:16, litchi_multicam 0:16, rose_vertical 0:16, rose_near 0:16, rose_far 0:16
+(the long run); CI seeds rose_default 0:4, rose_low_light 0:4, rose_dense 0:2, litchi_default
+0:4, rose_multicam 0:2, litchi_multicam 0:2, rose_vertical 0:2, rose_near 0:2, rose_far 0:4.
 """
 
 from __future__ import annotations
@@ -33,9 +33,10 @@ from sim.vision_score import pool, score_rendered
 BASELINE = Path(__file__).resolve().parent.parent / "tests" / "baselines" / "vision.json"
 LONG = {"rose_default": "0:16", "rose_low_light": "0:24", "rose_dense": "0:24",
         "litchi_default": "0:24", "rose_multicam": "0:16", "litchi_multicam": "0:16",
-        "rose_vertical": "0:16"}  # fmt: skip
+        "rose_vertical": "0:16", "rose_near": "0:16", "rose_far": "0:16"}  # fmt: skip
 CI = {"rose_default": "0:4", "rose_low_light": "0:4", "rose_dense": "0:2", "litchi_default": "0:4",
-      "rose_multicam": "0:2", "litchi_multicam": "0:2", "rose_vertical": "0:2"}  # fmt: skip
+      "rose_multicam": "0:2", "litchi_multicam": "0:2", "rose_vertical": "0:2",
+      "rose_near": "0:2", "rose_far": "0:4"}  # fmt: skip
 
 
 def _fail(message: str) -> NoReturn:

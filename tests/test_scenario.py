@@ -22,6 +22,8 @@ SHIPPED = {
     "rose_multicam",
     "rose_multicam6",
     "rose_vertical",
+    "rose_near",
+    "rose_far",
 }
 
 

@@ -25,15 +25,26 @@ from vision.match import (
 )
 from vision.pipeline import (
     CENTRE_BEHIND_M,
+    CLOSE_AT_PX_PER_M,
+    CLOSE_MIN_TARGETS,
     MIN_AGREEMENT,
     PipelineParams,
     border_pixels,
+    closing_for,
     localize,
     plausible_match,
     run_pipeline,
 )
-from vision.segment import Region, Segmentation, cut_region, segment_rose, split_in_two
-from vision.synthetic import Scene, Sphere, hsv_to_bgr, line_rig, make_scene, render_rig
+from vision.segment import (
+    Region,
+    RoseParams,
+    Segmentation,
+    cut_region,
+    segment_rose,
+    split_in_two,
+)
+from vision.synthetic import Leaf, Scene, Sphere, hsv_to_bgr, line_rig, make_scene, render_rig
+from vision.target import Target
 
 
 def _disc(centre: np.ndarray, radius: float) -> Region:
@@ -358,6 +369,50 @@ def test_a_larger_variety_is_one_target_a_bloom_when_its_size_is_given() -> None
     assert err < 0.01
     with pytest.raises(VisionError, match="unit_radius_m"):
         errors(-0.01)
+
+
+def test_the_rose_closing_follows_the_image_scale_at_the_targets() -> None:
+    rig = line_rig(2, 0.1, f=800.0)
+
+    def closing(scale_px_per_m: float, n: int = 3) -> int:
+        z = 800.0 / scale_px_per_m  # targets straight ahead (+y) at that depth
+        at = [Target(np.array([0.0, z, 0.0]), (0, 1), np.zeros((2, 2)), 0.1)] * n
+        return closing_for(at, rig)
+
+    default = RoseParams().close_px
+    assert closing(CLOSE_AT_PX_PER_M) == default
+    assert closing(1.15 * CLOSE_AT_PX_PER_M) == closing(0.85 * CLOSE_AT_PX_PER_M) == default
+    assert closing(1.4 * CLOSE_AT_PX_PER_M) == 13  # 11 x sqrt(1.4) = 13.0
+    assert closing(0.7 * CLOSE_AT_PX_PER_M) == 9  # 11 x sqrt(0.7) = 9.2
+    assert closing(1.4 * CLOSE_AT_PX_PER_M, n=CLOSE_MIN_TARGETS - 1) == default
+
+
+def test_near_blooms_cut_by_a_twig_are_joined_by_a_closing_of_their_scale() -> None:
+    """Three blooms 0.55 m from the rig (1455 px/m: a closing of 13 px), each behind a green
+    twig 7 mm (~11 px) wide. The default closing (11 px) cannot bridge the twig, so every
+    bloom is two regions and its halves' targets lie 7-20 mm off (measured); the closing
+    that follows the scale joins them: one region, one target a bloom."""
+    blooms, twigs = [], []
+    for i, x in enumerate((-0.12, 0.0, 0.12)):
+        c = np.array([x, 0.55, 0.02 * i])
+        blooms.append(Sphere(c, 0.03, hsv_to_bgr(330, 0.7, 0.9), float(i)))
+        axis = np.array([0.0, 0.0, 0.1]), np.array([0.0034, 0.0, 0.0])
+        twigs.append(Leaf(c + np.array([0.004, -0.05, 0.0]), *axis, hsv_to_bgr(100, 0.6, 0.4)))
+    light = np.array([0.0, -1.0, 0.5]) / np.sqrt(1.25)
+    scene = Scene("rose", tuple(blooms), tuple(twigs), light, 0.9, 0.35, hsv_to_bgr(40, 0.35, 0.3))
+    rig = line_rig(2, 0.1)
+    images = [v.image for v in render_rig(scene, rig, np.random.default_rng(0))]
+
+    def run(follow: bool) -> tuple[list[int], list[float]]:
+        loc = run_pipeline(images, rig, "rose", params=PipelineParams(follow_image_scale=follow))
+        err = [min(float(np.linalg.norm(t.position - b.centre)) for b in blooms)
+               for t in loc.targets]  # fmt: skip
+        return [len(s.regions) for s in loc.segmentations], err
+
+    regions, _ = run(False)
+    assert regions == [6, 6]
+    regions, err = run(True)
+    assert regions == [3, 3] and len(err) == 3 and max(err) < 0.01  # (measured 6.7 mm)
 
 
 def test_two_blooms_merged_in_both_views_give_two_targets() -> None:

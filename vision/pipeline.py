@@ -35,10 +35,12 @@ from vision.match import (
 from vision.segment import (
     SEGMENTERS,
     Region,
+    RoseParams,
     Segmentation,
     U8Array,
     cut_region,
     segment_litchi_views,
+    segment_rose,
     split_in_two,
 )
 from vision.shape import BloomFit, BloomFitParams, fit_bloom
@@ -168,6 +170,10 @@ class PipelineParams:
         split_min_sep_m: A half of a merged region nearer than this to its other half or to
             a target of its own is one bloom with it (`SPLIT_MIN_SEP_M`) [m]; None: the
             default, scaled by `unit_radius_m`.
+        follow_image_scale: Roses: when the first pass's targets put the blooms at another
+            image scale (px per m) than the closing was set for (a rig nearer to or farther
+            from the plant than the default), segment and match again with the closing that
+            scale calls for (`closing_for`).
     """
 
     max_reprojection_px: float = 4.0
@@ -190,6 +196,7 @@ class PipelineParams:
     unit_radius_m: float | None = None
     centre_behind_m: float | None = None
     split_min_sep_m: float | None = None
+    follow_image_scale: bool = True
 
 
 # Per crop, the defaults of PipelineParams.edges / max_size_m / max_border_frac / fit_cut
@@ -223,6 +230,20 @@ CENTRE_BEHIND_M: Mapping[str, float] = {"rose": 0.0015, "litchi": 0.0}
 # Per crop, the unit radius the size checks were set for [m]: the middle of the default plants'
 # bloom / fruit radii (rose 26-36 mm, litchi 14-18 mm; sim.scenario) (`unit_radius_m`).
 UNIT_RADIUS_M: Mapping[str, float] = {"rose": 0.031, "litchi": 0.016}
+
+# The rose closing (`RoseParams.close_px`) was set for this image scale at the blooms: f / the
+# depth, the median over a default scene's targets and their cameras (945-1090 px/m on
+# rose_default, rose_dense and rose_low_light 0-31, a 31 mm bloom 29-34 px in radius) [px/m].
+# At a scale s the closing is close_px x (s / CLOSE_AT_PX_PER_M) ** CLOSE_SCALE_EXPONENT (the
+# nearest odd size). Measured on rigs 0.75 and 1.25 m from the shrub (1290 and 716 px/m,
+# docs/vision.md "Other distances"): 13 px best near (of 11 / 13 / 15), 9 px far (of 7 / 9 /
+# 11), which the square root gives and a proportional closing (7 px far) does not. The scale,
+# not the bloom's size: the stems and leaves whose gaps it bridges keep their size in a variety
+# of larger blooms (42-50 mm, a closing of 13 px: 2 blooms fewer of 138).
+CLOSE_AT_PX_PER_M = 1016.0
+CLOSE_SCALE_EXPONENT = 0.5
+# Fewer first-pass targets than this give no scale: the default closing stays.
+CLOSE_MIN_TARGETS = 3
 
 # Per crop, the default of PipelineParams.split_merged (docs/vision.md).
 SPLIT_MERGED: Mapping[str, bool] = {"rose": True, "litchi": False}
@@ -317,17 +338,42 @@ def run_pipeline(
     else:
         seg_fn = SEGMENTERS[crop]
         segs = tuple(seg_fn(img) for img in images)
-    t1 = time.perf_counter()
+    seg_s = time.perf_counter() - t0
     localize = _fused if m == FUSED else partial(_localize, method=m)
     targets, matches, match_s = localize(images, rig, segs, crop, p=p)
-    t2, t3 = t1 + match_s, time.perf_counter()
+    if crop == "rose" and p.follow_image_scale:
+        size = closing_for(targets, rig)
+        if size != RoseParams().close_px:
+            t = time.perf_counter()
+            segs = tuple(segment_rose(img, RoseParams(close_px=size)) for img in images)
+            seg_s += time.perf_counter() - t
+            targets, matches, again_s = localize(images, rig, segs, crop, p=p)
+            match_s += again_s
+    t3 = time.perf_counter()
     timing = {
-        "segment": (t1 - t0) * 1e3,
-        "match": (t2 - t1) * 1e3,
-        "triangulate": (t3 - t2) * 1e3,
+        "segment": seg_s * 1e3,
+        "match": match_s * 1e3,
+        "triangulate": (t3 - t0 - seg_s - match_s) * 1e3,
         "total": (t3 - t0) * 1e3,
     }
     return Localization(tuple(targets), segs, matches, timing, m)
+
+
+def closing_for(targets: Sequence[Target], rig: Rig) -> int:
+    """The rose closing's size [px, odd] for the image scale at these targets: f / depth, the
+    median over the targets and their cameras, against the scale the default closing was set
+    for (`CLOSE_AT_PX_PER_M`, `CLOSE_SCALE_EXPONENT`). Fewer than `CLOSE_MIN_TARGETS` targets:
+    the default closing."""
+    default = RoseParams().close_px
+    if len(targets) < CLOSE_MIN_TARGETS:
+        return default
+    scales = [
+        rig[c].K[0, 0] / float(rig[c].depth(np.asarray(t.position)[None])[0])
+        for t in targets
+        for c in t.cameras
+    ]
+    size = default * (float(np.median(scales)) / CLOSE_AT_PX_PER_M) ** CLOSE_SCALE_EXPONENT
+    return max(3, 2 * round((size - 1) / 2) + 1)
 
 
 def _fused(
