@@ -232,8 +232,9 @@ CENTRE_BEHIND_M: Mapping[str, float] = {"rose": 0.0015, "litchi": 0.0}
 UNIT_RADIUS_M: Mapping[str, float] = {"rose": 0.031, "litchi": 0.016}
 
 # The rose closing (`RoseParams.close_px`) was set for this image scale at the blooms: f / the
-# depth, the median over a default scene's targets and their cameras (945-1090 px/m on
-# rose_default, rose_dense and rose_low_light 0-31, a 31 mm bloom 29-34 px in radius) [px/m].
+# depth, the median over a scene's first-pass targets and their cameras (1016 px/m the median
+# over rose_default 0-127, 939-1133 px/m over it, rose_dense and rose_low_light; a 31 mm bloom
+# then 29-35 px in radius) [px/m].
 # At a scale s the closing is close_px x (s / CLOSE_AT_PX_PER_M) ** CLOSE_SCALE_EXPONENT (the
 # nearest odd size). Measured on rigs 0.75 and 1.25 m from the shrub (1290 and 716 px/m,
 # docs/vision.md "Other distances"): 13 px best near (of 11 / 13 / 15), 9 px far (of 7 / 9 /
