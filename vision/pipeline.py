@@ -260,8 +260,9 @@ SPLIT_MAX_RMS_PX = 1.5
 # halves' centroids correspond less well [px]. 3.0 (2.5 until session 19): a pair one above
 # the other cuts side-by-side heads across their long axis, and its correct pairings lay at
 # 1.1-3.1 px (rose_vertical 0-47); recall there 92.9 -> 94.1 %, held-out 48-63 92.2 -> 94.1 %,
-# toed in 90.7 -> 92.2 %, with no false target more; no horizontal set changed (rose_default
-# 0-127, dense, low light, turned, the 50 / 200 mm baselines, near / far, rose_multicam).
+# toed in 90.7 -> 92.2 %, with no false target more; the horizontal sets kept their figures
+# (rose_default 0-127, dense, low light, turned, the 50 / 200 mm baselines, near and far,
+# rose_multicam; near: one duplicate target more).
 SPLIT_ONE_VIEW_RMS_PX = 3.0
 SPLIT_AREA_RATIO = 2.0
 # A region that one view merges and the other shows as two: its area over the two's sum (the
