@@ -415,6 +415,31 @@ def test_near_blooms_cut_by_a_twig_are_joined_by_a_closing_of_their_scale() -> N
     assert regions == [3, 3] and len(err) == 3 and max(err) < 0.01  # (measured 6.7 mm)
 
 
+def test_a_bloom_that_hides_another_in_one_view_is_found() -> None:
+    """A bloom 0.8 m ahead, and one 1.1 m ahead that the right camera sees behind it (5 %
+    visible) and the left camera beside it (89 %): the left view merges the two, the match of
+    the merged region with the right's single bloom agrees too little and is dropped. Cut
+    along the epipolar lines, the left region's nearer half pairs with the right's region:
+    the front bloom's target (measured 2.3 mm off; none without the cut)."""
+    front = np.array([0.0, 0.8, 0.0])
+    right = np.array([0.05, 0.0, 0.0])  # the right camera of line_rig(2, 0.1)
+    behind = right + (front - right) * 1.1 / 0.8 + np.array([-0.005, 0.0, 0.0])
+    blooms = (
+        Sphere(front, 0.02, hsv_to_bgr(335, 0.7, 0.9), 0.0),
+        Sphere(behind, 0.025, hsv_to_bgr(345, 0.6, 0.85), 1.0),
+    )
+    light = np.array([0.0, -1.0, 0.5]) / np.sqrt(1.25)
+    scene = Scene("rose", blooms, (), light, 0.9, 0.35, hsv_to_bgr(40, 0.35, 0.3))
+    rig = line_rig(2, 0.1)
+    views = render_rig(scene, rig, np.random.default_rng(0))
+    assert views[0].visible_fraction[1] > 0.8 and views[1].visible_fraction[1] < 0.1
+    loc = run_pipeline([v.image for v in views], rig, "rose")
+    assert [len(sg.regions) for sg in loc.segmentations] == [1, 1]
+    assert loc.matches[0].agreement < MIN_AGREEMENT["rose"]  # the merged match is dropped
+    (target,) = loc.targets
+    assert np.linalg.norm(target.position - front) < 0.01
+
+
 def test_two_blooms_merged_in_both_views_give_two_targets() -> None:
     whole, split = _side_by_side_merged(edges=False)  # the halves' centroids
     assert whole == []  # the merged target is rejected by its size

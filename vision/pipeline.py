@@ -499,6 +499,11 @@ def _localize(
             (t, None, z, False)
             for t, z in _split_unmatched(segs, rig, p, unmatched, dropped, min_agreement)
         ]
+        halves += [
+            (t, mt, z, False)
+            for mt in dropped
+            for t, z in _split_hidden(segs, rig, mt, p, min_agreement)
+        ]
     # A half of a merged region that lies on a bloom matched on its own is that bloom again.
     whole = [np.asarray(t.position) for t, *_ in found]
     found += [
@@ -722,6 +727,43 @@ def _split_merged(
     if apart < _split_min_sep(p):
         return [(Target(tri.position, mt.cameras, mt.pixels, tri.rms_px), depths)]
     return out
+
+
+def _split_hidden(
+    segs: Sequence[Segmentation],
+    rig: Rig,
+    mt: Match,
+    p: PipelineParams,
+    min_agreement: float,
+) -> list[tuple[Target, FloatArray]]:
+    """The target of the nearer of two blooms that one view of a match dropped for poor
+    silhouette agreement merges, the farther hidden behind it in the other view: one view's
+    region is too large for one bloom at the match's depth, the other's is not. Parallax hides
+    a bloom behind another along the epipolar lines, so that view's region is cut in two along
+    them, each half paired with the other view's region (`_half_targets`, with
+    `min_agreement`), and the nearer half's target kept: the bloom in front is the one that
+    both views show."""
+    regions = _match_regions(segs, mt)
+    if regions is None:
+        return []
+    cams = [rig[c] for c in mt.cameras]
+    tri = triangulate_many(cams, mt.pixels[None])[0]
+    if not np.all(np.isfinite(tri.position)) or tri.rms_px > p.max_reprojection_px:
+        return []
+    depths = np.array([c.depth(tri.position[None])[0] for c in cams])
+    over = _oversized(regions, cams, depths, p)
+    if not _in_range(depths, p) or over[0] == over[1]:
+        return []
+    m = 0 if over[0] else 1  # the view that merges
+    _, e = epipolar_direction(cams[0], cams[1], regions[0].centroid)
+    parts = split_in_two(regions[m], axis=e)
+    if parts is None:
+        return []
+    pairs = [(h, regions[1]) if m == 0 else (regions[0], h) for h in parts]
+    tris = triangulate_many(cams, np.array([[a.centroid, b.centroid] for a, b in pairs]))
+    best = [(a, b, t) for (a, b), t in zip(pairs, tris, strict=True)]
+    out = _half_targets(cams, mt.cameras, best, m, p, SPLIT_MAX_RMS_PX, min_agreement)
+    return [min(out, key=lambda tz: float(np.mean(tz[1])))] if out else []
 
 
 def _split_min_sep(p: PipelineParams) -> float:
