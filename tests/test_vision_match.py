@@ -440,6 +440,28 @@ def test_a_bloom_that_hides_another_in_one_view_is_found() -> None:
     assert np.linalg.norm(target.position - front) < 0.01
 
 
+def test_blooms_merged_at_two_depths_on_a_wide_baseline_give_two_targets() -> None:
+    """Two blooms one above the other, 0.80 and 0.88 m ahead, merged in both views of a
+    200 mm pair: they shift by disparities 18 px apart, so the merged silhouettes agree too
+    little and the match is dropped; split as a merged match is, each half agrees and gives
+    its bloom's target (measured 0.6 and 1.2 mm off; none without the split)."""
+    near = np.array([0.0, 0.8, 0.0])
+    far = np.array([0.0, 0.88, -0.035 * 0.88 / 0.8])
+    blooms = (
+        Sphere(near, 0.022, hsv_to_bgr(335, 0.7, 0.9), 0.0),
+        Sphere(far, 0.022, hsv_to_bgr(345, 0.6, 0.85), 1.0),
+    )
+    light = np.array([0.0, -1.0, 0.5]) / np.sqrt(1.25)
+    scene = Scene("rose", blooms, (), light, 0.9, 0.35, hsv_to_bgr(40, 0.35, 0.3))
+    rig = line_rig(2, 0.2)
+    loc = run_pipeline([v.image for v in render_rig(scene, rig, np.random.default_rng(0))], rig)
+    assert [len(sg.regions) for sg in loc.segmentations] == [1, 1]
+    assert loc.matches[0].agreement < MIN_AGREEMENT["rose"]  # the merged match is dropped
+    assert len(loc.targets) == 2
+    for b in blooms:  # a target on each
+        assert min(float(np.linalg.norm(t.position - b.centre)) for t in loc.targets) < 0.005
+
+
 def test_two_blooms_merged_in_both_views_give_two_targets() -> None:
     whole, split = _side_by_side_merged(edges=False)  # the halves' centroids
     assert whole == []  # the merged target is rejected by its size

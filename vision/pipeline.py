@@ -502,7 +502,7 @@ def _localize(
         halves += [
             (t, mt, z, False)
             for mt in dropped
-            for t, z in _split_hidden(segs, rig, mt, p, min_agreement)
+            for t, z in _split_dropped(segs, rig, mt, p, min_agreement)
         ]
     # A half of a merged region that lies on a bloom matched on its own is that bloom again.
     whole = [np.asarray(t.position) for t, *_ in found]
@@ -677,10 +677,12 @@ def _split_merged(
     depths: FloatArray,
     p: PipelineParams,
     all_views: bool = True,
+    min_agreement: float = 0.0,
 ) -> list[tuple[Target, FloatArray]]:
     """Targets of the two blooms merged in a stereo match's regions (see `split_merged`): its
     regions are too large for one bloom at the match's depth in every view (`all_views`) or in
-    one at least (the merged match's depth is itself uncertain).
+    one at least (the merged match's depth is itself uncertain). With `min_agreement`, a half
+    whose silhouettes agree less than that gives no target, as a match's would not.
 
     Halves nearer than `SPLIT_MIN_SEP_M` to each other are one large bloom: its target is the
     whole match's.
@@ -722,27 +724,33 @@ def _split_merged(
             break
     if not best:
         return []
-    out = _half_targets(cams, mt.cameras, best, 0, p)
+    out = _half_targets(cams, mt.cameras, best, 0, p, min_agreement=min_agreement)
     apart = np.linalg.norm(out[0][0].position - out[1][0].position) if len(out) == 2 else np.inf
     if apart < _split_min_sep(p):
         return [(Target(tri.position, mt.cameras, mt.pixels, tri.rms_px), depths)]
     return out
 
 
-def _split_hidden(
+def _split_dropped(
     segs: Sequence[Segmentation],
     rig: Rig,
     mt: Match,
     p: PipelineParams,
     min_agreement: float,
 ) -> list[tuple[Target, FloatArray]]:
-    """The target of the nearer of two blooms that one view of a match dropped for poor
-    silhouette agreement merges, the farther hidden behind it in the other view: one view's
-    region is too large for one bloom at the match's depth, the other's is not. Parallax hides
-    a bloom behind another along the epipolar lines, so that view's region is cut in two along
-    them, each half paired with the other view's region (`_half_targets`, with
-    `min_agreement`), and the nearer half's target kept: the bloom in front is the one that
-    both views show."""
+    """Targets of merged blooms in a match dropped for poor silhouette agreement, where the
+    merge itself makes the silhouettes disagree.
+
+    - Its regions too large for one bloom at the match's depth in both views: two blooms at
+      two depths merged in both, which shift by two disparities (a wide baseline); split as a
+      merged match is (`_split_merged`), each half agreeing at least `min_agreement`. Not
+      when the image border cuts a region (no outer end for a half's disparity).
+    - In one view only: the farther of two blooms hidden behind the nearer in the other view.
+      Parallax hides a bloom behind another along the epipolar lines, so that view's region
+      is cut in two along them, each half paired with the other view's region
+      (`_half_targets`, with `min_agreement`), and the nearer half's target kept: the bloom
+      in front is the one that both views show.
+    """
     regions = _match_regions(segs, mt)
     if regions is None:
         return []
@@ -752,7 +760,14 @@ def _split_hidden(
         return []
     depths = np.array([c.depth(tri.position[None])[0] for c in cams])
     over = _oversized(regions, cams, depths, p)
-    if not _in_range(depths, p) or over[0] == over[1]:
+    if not _in_range(depths, p):
+        return []
+    if all(over):
+        if any(border_pixels(r, c.width, c.height) for r, c in zip(regions, cams, strict=True)):
+            return []
+        parts = _split_merged(segs, rig, mt, tri, depths, p, min_agreement=min_agreement)
+        return [] if len(parts) == 1 else parts
+    if not any(over):
         return []
     m = 0 if over[0] else 1  # the view that merges
     _, e = epipolar_direction(cams[0], cams[1], regions[0].centroid)
