@@ -765,8 +765,8 @@ def _split_dropped(
     if all(over):
         if any(border_pixels(r, c.width, c.height) for r, c in zip(regions, cams, strict=True)):
             return []
-        parts = _split_merged(segs, rig, mt, tri, depths, p, min_agreement=min_agreement)
-        return [] if len(parts) == 1 else parts
+        two = _split_merged(segs, rig, mt, tri, depths, p, min_agreement=min_agreement)
+        return [] if len(two) == 1 else two  # one: a large bloom, the match itself
     if not any(over):
         return []
     m = 0 if over[0] else 1  # the view that merges
