@@ -766,7 +766,9 @@ def _split_dropped(
         if any(border_pixels(r, c.width, c.height) for r, c in zip(regions, cams, strict=True)):
             return []
         two = _split_merged(segs, rig, mt, tri, depths, p, min_agreement=min_agreement)
-        return [] if len(two) == 1 else two  # one: a large bloom, the match itself
+        # the halves too near each other are one large bloom: the dropped match itself
+        whole = len(two) == 1 and np.array_equal(two[0][0].position, tri.position)
+        return [] if whole else two
     if not any(over):
         return []
     m = 0 if over[0] else 1  # the view that merges
