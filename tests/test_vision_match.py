@@ -371,6 +371,17 @@ def test_a_larger_variety_is_one_target_a_bloom_when_its_size_is_given() -> None
         errors(-0.01)
 
 
+def _lit_scene(blooms: tuple[Sphere, ...], leaves: tuple[Leaf, ...] = ()) -> Scene:
+    """Roses under one light from behind the rig and above, on a brown background."""
+    light = np.array([0.0, -1.0, 0.5]) / np.sqrt(1.25)
+    return Scene("rose", blooms, leaves, light, 0.9, 0.35, hsv_to_bgr(40, 0.35, 0.3))
+
+
+def _pink(centre: np.ndarray, radius: float, k: int) -> Sphere:
+    """The k-th pink bloom of a test scene (hues and texture phases apart)."""
+    return Sphere(centre, radius, hsv_to_bgr(335 + 10 * k, 0.7 - 0.1 * k, 0.9 - 0.05 * k), float(k))
+
+
 def test_the_rose_closing_follows_the_image_scale_at_the_targets() -> None:
     rig = line_rig(2, 0.1, f=800.0)
 
@@ -398,10 +409,11 @@ def test_near_blooms_cut_by_a_twig_are_joined_by_a_closing_of_their_scale() -> N
         blooms.append(Sphere(c, 0.03, hsv_to_bgr(330, 0.7, 0.9), float(i)))
         axis = np.array([0.0, 0.0, 0.1]), np.array([0.0034, 0.0, 0.0])
         twigs.append(Leaf(c + np.array([0.004, -0.05, 0.0]), *axis, hsv_to_bgr(100, 0.6, 0.4)))
-    light = np.array([0.0, -1.0, 0.5]) / np.sqrt(1.25)
-    scene = Scene("rose", tuple(blooms), tuple(twigs), light, 0.9, 0.35, hsv_to_bgr(40, 0.35, 0.3))
     rig = line_rig(2, 0.1)
-    images = [v.image for v in render_rig(scene, rig, np.random.default_rng(0))]
+    images = [
+        v.image
+        for v in render_rig(_lit_scene(tuple(blooms), tuple(twigs)), rig, np.random.default_rng(0))
+    ]
 
     def run(follow: bool) -> tuple[list[int], list[float]]:
         loc = run_pipeline(images, rig, "rose", params=PipelineParams(follow_image_scale=follow))
@@ -424,14 +436,10 @@ def test_a_bloom_that_hides_another_in_one_view_is_found() -> None:
     front = np.array([0.0, 0.8, 0.0])
     right = np.array([0.05, 0.0, 0.0])  # the right camera of line_rig(2, 0.1)
     behind = right + (front - right) * 1.1 / 0.8 + np.array([-0.005, 0.0, 0.0])
-    blooms = (
-        Sphere(front, 0.02, hsv_to_bgr(335, 0.7, 0.9), 0.0),
-        Sphere(behind, 0.025, hsv_to_bgr(345, 0.6, 0.85), 1.0),
-    )
-    light = np.array([0.0, -1.0, 0.5]) / np.sqrt(1.25)
-    scene = Scene("rose", blooms, (), light, 0.9, 0.35, hsv_to_bgr(40, 0.35, 0.3))
     rig = line_rig(2, 0.1)
-    views = render_rig(scene, rig, np.random.default_rng(0))
+    views = render_rig(
+        _lit_scene((_pink(front, 0.02, 0), _pink(behind, 0.025, 1))), rig, np.random.default_rng(0)
+    )
     assert views[0].visible_fraction[1] > 0.8 and views[1].visible_fraction[1] < 0.1
     loc = run_pipeline([v.image for v in views], rig, "rose")
     assert [len(sg.regions) for sg in loc.segmentations] == [1, 1]
@@ -447,14 +455,11 @@ def test_blooms_merged_at_two_depths_on_a_wide_baseline_give_two_targets() -> No
     its bloom's target (measured 0.6 and 1.2 mm off; none without the split)."""
     near = np.array([0.0, 0.8, 0.0])
     far = np.array([0.0, 0.88, -0.035 * 0.88 / 0.8])
-    blooms = (
-        Sphere(near, 0.022, hsv_to_bgr(335, 0.7, 0.9), 0.0),
-        Sphere(far, 0.022, hsv_to_bgr(345, 0.6, 0.85), 1.0),
-    )
-    light = np.array([0.0, -1.0, 0.5]) / np.sqrt(1.25)
-    scene = Scene("rose", blooms, (), light, 0.9, 0.35, hsv_to_bgr(40, 0.35, 0.3))
+    blooms = (_pink(near, 0.022, 0), _pink(far, 0.022, 1))
     rig = line_rig(2, 0.2)
-    loc = run_pipeline([v.image for v in render_rig(scene, rig, np.random.default_rng(0))], rig)
+    loc = run_pipeline(
+        [v.image for v in render_rig(_lit_scene(blooms), rig, np.random.default_rng(0))], rig
+    )
     assert [len(sg.regions) for sg in loc.segmentations] == [1, 1]
     assert loc.matches[0].agreement < MIN_AGREEMENT["rose"]  # the merged match is dropped
     assert len(loc.targets) == 2
