@@ -465,10 +465,8 @@ def _localize(
     for mt, tri in zip(kept, tris, strict=True):
         assert tri is not None
         cams = [rig[c] for c in mt.cameras]
-        if not np.all(np.isfinite(tri.position)) or tri.rms_px > p.max_reprojection_px:
-            continue
-        depths = np.array([c.depth(tri.position[None])[0] for c in cams])
-        if not _in_range(depths, p) or _undersize(segs, mt, cams, depths, min_size):
+        depths = _usable_depths(cams, tri, p)
+        if depths is None or _undersize(segs, mt, cams, depths, min_size):
             continue
         # two blooms at two depths, one above the other: cut at the step, whatever the size
         parts = _split_stacked(segs, rig, mt, p, min_agreement) if split_merged else []
@@ -678,6 +676,7 @@ def _split_merged(
     p: PipelineParams,
     all_views: bool = True,
     min_agreement: float = 0.0,
+    whole: bool = True,
 ) -> list[tuple[Target, FloatArray]]:
     """Targets of the two blooms merged in a stereo match's regions (see `split_merged`): its
     regions are too large for one bloom at the match's depth in every view (`all_views`) or in
@@ -685,7 +684,7 @@ def _split_merged(
     whose silhouettes agree less than that gives no target, as a match's would not.
 
     Halves nearer than `SPLIT_MIN_SEP_M` to each other are one large bloom: its target is the
-    whole match's.
+    whole match's (`whole`), or there is none.
     """
     if len(mt.cameras) != 2 or min(mt.regions) < 0:
         return []
@@ -727,7 +726,7 @@ def _split_merged(
     out = _half_targets(cams, mt.cameras, best, 0, p, min_agreement=min_agreement)
     apart = np.linalg.norm(out[0][0].position - out[1][0].position) if len(out) == 2 else np.inf
     if apart < _split_min_sep(p):
-        return [(Target(tri.position, mt.cameras, mt.pixels, tri.rms_px), depths)]
+        return [(Target(tri.position, mt.cameras, mt.pixels, tri.rms_px), depths)] if whole else []
     return out
 
 
@@ -756,19 +755,17 @@ def _split_dropped(
         return []
     cams = [rig[c] for c in mt.cameras]
     tri = triangulate_many(cams, mt.pixels[None])[0]
-    if not np.all(np.isfinite(tri.position)) or tri.rms_px > p.max_reprojection_px:
+    depths = _usable_depths(cams, tri, p)
+    if depths is None:
         return []
-    depths = np.array([c.depth(tri.position[None])[0] for c in cams])
     over = _oversized(regions, cams, depths, p)
-    if not _in_range(depths, p):
-        return []
     if all(over):
         if any(border_pixels(r, c.width, c.height) for r, c in zip(regions, cams, strict=True)):
             return []
-        two = _split_merged(segs, rig, mt, tri, depths, p, min_agreement=min_agreement)
-        # the halves too near each other are one large bloom: the dropped match itself
-        whole = len(two) == 1 and np.array_equal(two[0][0].position, tri.position)
-        return [] if whole else two
+        # halves too near each other are one large bloom: the dropped match itself, no target
+        return _split_merged(
+            segs, rig, mt, tri, depths, p, min_agreement=min_agreement, whole=False
+        )
     if not any(over):
         return []
     m = 0 if over[0] else 1  # the view that merges
@@ -781,6 +778,17 @@ def _split_dropped(
     best = [(a, b, t) for (a, b), t in zip(pairs, tris, strict=True)]
     out = _half_targets(cams, mt.cameras, best, m, p, SPLIT_MAX_RMS_PX, min_agreement)
     return [min(out, key=lambda tz: float(np.mean(tz[1])))] if out else []
+
+
+def _usable_depths(
+    cams: Sequence[Camera], tri: Triangulation, p: PipelineParams
+) -> FloatArray | None:
+    """A match's depth in each of its cameras, or None when its triangulation failed, its
+    reprojection error exceeds `max_reprojection_px` or a depth lies out of range."""
+    if not np.all(np.isfinite(tri.position)) or tri.rms_px > p.max_reprojection_px:
+        return None
+    depths = np.array([c.depth(tri.position[None])[0] for c in cams])
+    return depths if _in_range(depths, p) else None
 
 
 def _split_min_sep(p: PipelineParams) -> float:
