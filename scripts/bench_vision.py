@@ -262,8 +262,8 @@ def bench_stems(dirs: list[Path]) -> None:
     (straight below the head, 1 cm deeper): the error to the true aim (ROSE_AIM_ABOVE_CUT_M
     above the true cut point, along the stem) of every target within 25 mm of a bloom, with the
     episode's vision parameters."""
-    from sim.episode import HARVEST_VISION
     from sim.scenario import default_scenario
+    from sim.strategy import HARVEST_VISION
     from sim.targets import ROSE_AIM_ABOVE_CUT_M, harvest_targets
 
     plant = default_scenario("rose").plant

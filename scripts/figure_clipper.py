@@ -42,7 +42,7 @@ def main() -> int:
     t = targets[a.target]
     plan = plan_harvest(
         w.arm, w.q(), w.to_arm(np.array(t.cut)), E._drop_position(w),
-        clipper_start=float(w.data.ctrl[w.clipper_act]), config=E.HARVEST_CONFIG,
+        clipper_start=float(w.data.ctrl[w.clipper_act]), config=w.strategy.first,
     )  # fmt: skip
     renderer = mujoco.Renderer(w.model, 480, 640)
     cam = mujoco.MjvCamera()

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import time
 import traceback
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -48,10 +48,11 @@ from sim.scenario import CameraShiftEvent, LightEvent, Scenario
 from sim.scene import ARM_PREFIX, BIN_PREFIX, OVERVIEW_CAMERA, Scene, build_scene
 from sim.seeding import streams
 from sim.snapshot import settle
+from sim.strategy import Strategy, strategy
 from sim.targets import HarvestTarget, deeper, harvest_targets
 from sim.truth import BloomTruth, scene_truth
 from vision.camera import Rig
-from vision.pipeline import Localization, PipelineParams, run_pipeline
+from vision.pipeline import Localization, run_pipeline
 from vision.segment import Segmentation
 
 ARM_ACTUATORS = tuple(
@@ -62,45 +63,13 @@ CLIPPER_ACTUATOR = f"{ARM_PREFIX}clipper"
 DROP_HEIGHT_M = 0.42
 # A target within this of an already attempted one is the same unit seen again [m].
 SAME_UNIT_M = 0.04
-# Attempts per unit: a unit still there after a missed cut is tried once more, from another
-# approach pitch and a little deeper (real harvesters retry too).
-MAX_ATTEMPTS = 2
-RETRY_DEEPER_M = 0.01
 # Time given at the end for dropped blooms to come to rest [s].
 FINAL_SETTLE_S = 0.6
-# Moves to and from the plant pass through a folded pose 0.25 m from the yaw axis: the shrub's
-# front face stands >= 0.3 m away (distance 0.62 m - canopy radius 0.25 m - leaves).
-# Over the bin the clipper points down (DROP_PITCH): a bloom whose head hooks over an open
-# jaw slides off it instead of hanging there. The park pose the cameras look from keeps the
-# clipper level (pointing down raises the upper arm into the right camera's view).
-DROP_PITCH = -0.8
-# The moves through the transit pose leave for the next pose 0.3 s before they would stop
-# there: rose_default 0-19 cycle 6.23 -> 5.73 s, harvested 146 -> 146, leaves touched +6 %.
-HARVEST_CONFIG = HarvestConfig(
-    transit_radius_m=0.25,
-    carry_acceleration_scale=0.5,
-    drop_pitch=DROP_PITCH,
-    transit_blend_s=0.3,
-)
-RETRY_CONFIG = replace(HARVEST_CONFIG, pitches=(0.3, -0.3, 0.6, 0.0, -0.6, 0.9))
-# Regrips after a close the clipper's encoder (mean half-gap of the jaws) calls wrong, per
-# attempt. It reads below EMPTY_GAP_M when the jaws shut on nothing (a bloom stem, radius
-# 1.8..3.2 mm, reads 0.7..2.5 mm) and above WIDE_GAP_M when something thicker than a bloom
-# stem, or two stems, stopped them [m].
-MAX_REGRIPS = 2
+# The clipper's encoder (mean half-gap of the jaws), after a close: it reads below EMPTY_GAP_M
+# when the jaws shut on nothing (a bloom stem, radius 1.8..3.2 mm, reads 0.7..2.5 mm) and above
+# WIDE_GAP_M when something thicker than a bloom stem, or two stems, stopped them [m].
 EMPTY_GAP_M = 0.0003
 WIDE_GAP_M = 0.003
-# Shut on nothing: close again this much deeper [m], per crop, one step per such close of an
-# attempt (the last step repeats). A rose stem stands deeper than the cameras' view of the bloom
-# suggests (DEPTH_BIAS_M in sim.targets is the mean of that, the probe takes the spread), and
-# the plant is rigid. A litchi twig hangs free: of 52 closes that shut on nothing on
-# litchi_default seeds 0-39 (truth read for analysis only), the twig stood in the throat behind
-# the pads in 34 (median 30 mm nearer than the cut point), beyond the pads' tips in 10 (+45..
-# +50 mm). So the litchi probe first closes 15 mm nearer, then 30 mm deeper than the first
-# close (where the rose probe's two steps end). litchi_default seeds 0-79, harvested before ->
-# after: 396 -> 410 of 480, drops 20 -> 11 (docs/harvest.md).
-PROBE_STEPS_M: Mapping[str, tuple[float, ...]] = {"rose": (0.015,), "litchi": (-0.015, 0.045)}
-PROBE_STEP_M = PROBE_STEPS_M["rose"][0]
 # Shut on nothing with the jaw pair's centre farther than this off the centre line: one jaw was
 # held by the stem at that side [m].
 SHIFT_M = 0.006
@@ -112,24 +81,6 @@ MAX_OPENING_M = 0.015
 # crop's nominal stem radius, the controller's prior knowledge [m].
 PAD_FACE_M = 0.001
 STEM_RADIUS_M = 0.0025
-# The harvester's vision settings, per crop: the localisation pipeline's rose defaults drop
-# blooms whose silhouette the image border or a merge cuts and take depth from the silhouette
-# ends, its defaults drop fragments too small for a bloom or a fruit (the best localisation
-# answer: fewer false targets, docs/vision.md), but the clipper tolerates 10-20 mm and a wasted
-# attempt costs only time, so the harvest keeps every match. Measured: rose_default seeds 0-19
-# with the target memory, these settings 146/200, the defaults 133 (135/200 with session 8's
-# code); litchi_default seeds 0-119 with the fragments 626/720, without them 623/720; rose
-# seeds 0-19 with the 18 mm fragment floor 148/200, without it 149/200.
-HARVEST_VISION: Mapping[str, PipelineParams] = {
-    "rose": PipelineParams(
-        edges=False,
-        max_size_m=float("inf"),
-        max_border_frac=float("inf"),
-        fit_cut=False,
-        min_size_m=0.0,
-    ),
-    "litchi": PipelineParams(min_size_m=0.0),
-}
 VIDEO_FPS = 20
 VIDEO_SIZE = (480, 360)
 
@@ -167,6 +118,7 @@ class _World:
     base_light: np.ndarray
     video: list[np.ndarray] | None
     video_renderer: SceneRenderer | None
+    strategy: Strategy  # what the harvester does (the scenario's harvester section)
     next_frame_s: float = 0.0
     steps: int = 0
     truth0: list[BloomTruth] = field(default_factory=list)  # for scoring only
@@ -245,7 +197,7 @@ def _perceive(w: _World, crop: str, scenario: Scenario) -> tuple[Localization, l
         for cam in w.scene.rig_cameras
     ]
     t1 = time.perf_counter()
-    loc = run_pipeline(images, w.rig, crop, params=HARVEST_VISION[crop])
+    loc = run_pipeline(images, w.rig, crop, w.strategy.method, w.strategy.vision)
     w.wall["rendering"] += t1 - t0
     w.wall["vision"] += time.perf_counter() - t1
     return loc, images
@@ -276,14 +228,14 @@ def _encoders(w: _World) -> tuple[float, float, float]:
 
 
 def _regrip_for(
-    gap_m: float, left_m: float, right_m: float, probe_m: float = PROBE_STEP_M
+    gap_m: float, left_m: float, right_m: float, probe_m: float
 ) -> dict[str, float] | None:
     """What to try after a close, from the clipper's encoders [m]; None: the close looks right.
 
     Args:
         gap_m: Mean half-gap of the jaws.
         left_m, right_m: Each jaw's slide (where its pad stopped).
-        probe_m: How much deeper to close again when the jaws shut on nothing (`PROBE_STEPS_M`).
+        probe_m: How much deeper to close again when the jaws shut on nothing (`Strategy.probes_m`).
 
     Jaws shut on nothing: the stem stands deeper (or, for a hanging twig, nearer) than
     estimated, reach there by `probe_m`; if one jaw was
@@ -314,7 +266,6 @@ def _execute(
     drop: np.ndarray,
     cfg: HarvestConfig,
     time_limit_s: float,
-    probes: Sequence[float] = PROBE_STEPS_M["rose"],
 ) -> tuple[list[int], bool, int]:
     """Run a plan in MuJoCo, regripping while the clipper's encoder says the close went wrong.
 
@@ -332,7 +283,8 @@ def _execute(
         return cuts, False, 0
     carry = plan.segments[3:]
     q_closed, regrips, shut = plan.q_cut, 0, 0
-    while regrips < MAX_REGRIPS:
+    probes = w.strategy.probes_m
+    while regrips < w.strategy.max_regrips:
         how = _regrip_for(*_encoders(w), probe_m=probes[min(shut, len(probes) - 1)])
         if how is None:
             break
@@ -438,6 +390,7 @@ def _setup(scenario: Scenario, seed: int, video: bool) -> _World:
         base_light=model.light_diffuse[key_light].copy(),
         video=[] if video else None,
         video_renderer=video_renderer,
+        strategy=strategy(scenario),
         park=park,
     )
 
@@ -627,9 +580,7 @@ def _run(
     harvester = tuple(float(x) for x in w.T_world_arm[1])
     w.truth0 = scene_truth(w.model, w.data, w.scene, None)
     first, images = _perceive(w, crop, scenario)
-    first_targets = harvest_targets(
-        first.targets, crop, scenario.plant, harvester, views=(first.segmentations, w.rig)
-    )
+    first_targets = _harvest_targets(w, scenario, first)
     if out is not None:
         _write_overlays(out, images, w.rig, first)
     pending = list(first_targets)
@@ -651,12 +602,12 @@ def _run(
             target = pending.pop(order[0])
             seen_before = _tries(tried, target)
             if seen_before:
-                target = deeper(target, harvester, RETRY_DEEPER_M)
+                target = deeper(target, harvester, w.strategy.retry_deeper_m)
             tried.append(np.array(target.position))
             attempt = _Attempt(target=target, start_s=float(w.data.time))
             w.target = _nearest_unit(w.truth0, np.array(target.position), crop)
             attempts.append(attempt)
-            cfg = RETRY_CONFIG if seen_before else HARVEST_CONFIG
+            cfg = w.strategy.retry if seen_before else w.strategy.first
             try:
                 plan = plan_harvest(
                     w.arm,
@@ -671,9 +622,7 @@ def _run(
                 w.wall["planning"] += time.perf_counter() - t0
                 continue
             w.wall["planning"] += time.perf_counter() - t0
-            cuts, finished, attempt.regrips = _execute(
-                w, plan, drop, cfg, limit, PROBE_STEPS_M[crop]
-            )
+            cuts, finished, attempt.regrips = _execute(w, plan, drop, cfg, limit)
             attempt.cut = cuts
             if not finished:
                 timed_out = True
@@ -686,13 +635,11 @@ def _run(
                 break
             if progress is not None:
                 progress(len(attempts), len(attempts) + len(pending), target_label(attempt))
-            # The scene changed: look again; keep what is new or tried fewer than MAX_ATTEMPTS.
+            # The scene changed: look again; keep what is new or tried fewer times than allowed.
             loc, _ = _perceive(w, crop, scenario)
-            fresh = harvest_targets(
-                loc.targets, crop, scenario.plant, harvester, views=(loc.segmentations, w.rig)
-            )
+            fresh = _harvest_targets(w, scenario, loc)
             last_targets = fresh
-            pending = [t for t in fresh if _tries(tried, t) < MAX_ATTEMPTS]
+            pending = [t for t in fresh if _tries(tried, t) < w.strategy.max_attempts]
             # A unit seen before but not in this look (a match that flickers with the noise
             # and the changed scene) stays a target until tried once.
             pending += [t for t in _unseen(memory, fresh) if _tries(tried, t) == 0]
@@ -716,6 +663,18 @@ def _run(
         write_video(out / "episode.mp4", w.video)
     return EpisodeResult(
         scenario=scenario.to_dict(), seed=seed, blooms=tuple(blooms), summary=summary, error=error
+    )
+
+
+def _harvest_targets(w: _World, scenario: Scenario, loc: Localization) -> list[HarvestTarget]:
+    """The units to harvest from one look's localisation."""
+    return harvest_targets(
+        loc.targets,
+        scenario.crop,
+        scenario.plant,
+        tuple(float(x) for x in w.T_world_arm[1]),
+        views=(loc.segmentations, w.rig),
+        depth_bias_m=w.strategy.depth_bias_m,
     )
 
 

@@ -182,6 +182,55 @@ class EpisodeConfig(_Section):
     physics_dt_s: float = Field(0.002, gt=0.0, le=0.01)
 
 
+class HarvesterConfig(_Section):
+    """How the harvester goes about each unit: the strategy a harvester's designer tunes.
+
+    Every default is the measured setting of `sim.episode` (docs/harvest.md); None takes the
+    crop's own.
+
+    Attributes:
+        approach_opening_mm: Half-gap the jaws approach the stem with [mm], at most the
+            clipper's full half-gap (35 mm, assets/arm/arm.xml); None: fully open. Narrower
+            jaws let fewer neighbouring stems in, but forgive less of the aim.
+        max_attempts: Tries per unit: a unit still there after a missed cut is tried again,
+            from another approach pitch and `retry_deeper_mm` deeper.
+        retry_deeper_mm: How much deeper than the estimate a retry aims [mm].
+        max_regrips: Regrips per attempt when the clipper's encoders say a close went wrong
+            (shut on nothing, or stopped wider than a stem).
+        probe_steps_mm: Shut on nothing: close again this much deeper (negative: nearer) [mm],
+            one step per such close of an attempt, the last repeating; None: the crop's (rose
+            15; litchi -15, then 45).
+        depth_bias_mm: How much deeper than the seen unit the cut point is aimed (the stem or
+            twig stands behind what the cameras see) [mm]; None: the crop's (rose 8.5,
+            litchi 5).
+        carry_acceleration_scale: Acceleration (and jerk) limits of the move to the bin as a
+            fraction of the arm's: a unit held by friction alone swings out when the arm
+            accelerates hard.
+        vision: The localisation settings the harvester acts on: "harvest" keeps every match
+            (a wasted attempt costs only time), "localize" the localisation defaults of
+            `harvest localize` (fewer false targets, fewer units).
+        vision_method: The matching method (epipolar, ncc, multi; fused needs 3+ cameras);
+            None: the crop's measured default.
+    """
+
+    approach_opening_mm: float | None = Field(None, gt=0.0, le=35.0)
+    max_attempts: int = Field(2, ge=1, le=10)
+    retry_deeper_mm: float = Field(10.0, ge=0.0, le=100.0)
+    max_regrips: int = Field(2, ge=0, le=10)
+    probe_steps_mm: tuple[float, ...] | None = None
+    depth_bias_mm: float | None = Field(None, ge=-50.0, le=100.0)
+    carry_acceleration_scale: float = Field(0.5, gt=0.0, le=1.0)
+    vision: Literal["harvest", "localize"] = "harvest"
+    vision_method: Literal["epipolar", "ncc", "multi", "fused"] | None = None
+
+    @model_validator(mode="after")
+    def _probes(self) -> HarvesterConfig:
+        steps = self.probe_steps_mm
+        if steps is not None and (not steps or any(abs(x) > 100.0 for x in steps)):
+            raise ValueError("probe_steps_mm must list 1 or more steps within +-100 mm")
+        return self
+
+
 class LightEvent(_Section):
     """At `time_s`, scale the key light's intensity (e.g. a cloud)."""
 
@@ -221,10 +270,16 @@ class Scenario(_Section):
     lighting: LightingConfig = LightingConfig()
     noise: NoiseConfig = NoiseConfig()
     episode: EpisodeConfig = EpisodeConfig()
+    harvester: HarvesterConfig = HarvesterConfig()
     events: tuple[Event, ...] = ()
 
     @model_validator(mode="after")
     def _events(self) -> Scenario:
+        if self.harvester.vision_method == "fused" and self.cameras.count < 3:
+            raise ValueError(
+                f"harvester.vision_method 'fused' needs 3 or more cameras, the rig has "
+                f"{self.cameras.count}"
+            )
         for i, event in enumerate(self.events):
             if isinstance(event, CameraShiftEvent) and event.camera >= self.cameras.count:
                 raise ValueError(

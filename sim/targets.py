@@ -288,6 +288,7 @@ def harvest_targets(
     harvester_xyz: Sequence[float],
     views: Views | None = None,
     images: Sequence[U8Array] | None = None,
+    depth_bias_m: float | None = None,
 ) -> list[HarvestTarget]:
     """Harvest targets of a crop from the vision pipeline's targets.
 
@@ -300,10 +301,13 @@ def harvest_targets(
             top from the fruit masks); None: from the targets alone.
         images: With `views`, the images (BGR) they were segmented from (rose: the cut point
             on the stem the images show).
+        depth_bias_m: How much deeper than the seen unit to aim the cut [m]; None: the crop's
+            (`DEPTH_BIAS_M`).
     """
+    bias = DEPTH_BIAS_M[crop] if depth_bias_m is None else depth_bias_m
     if crop == "rose":
         units = rose_targets(targets, plant, views, images)
     else:
         units = litchi_targets(targets, plant, views)
     # A cut point placed on the seen stem needs no allowance for the stem hidden behind.
-    return [t if t.stem else deeper(t, harvester_xyz, DEPTH_BIAS_M[crop]) for t in units]
+    return [t if t.stem else deeper(t, harvester_xyz, bias) for t in units]

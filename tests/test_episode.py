@@ -14,21 +14,24 @@ from sim import episode as E  # noqa: N812
 from sim.cli import main
 from sim.results import FAILURES
 from sim.scenario import scenario_from_dict
+from sim.strategy import PROBE_STEPS_M
 from sim.targets import HarvestTarget
 from sim.truth import scene_truth
 
 SMALL = {"plant": {"blooms": 3}, "episode": {"time_limit_s": 40.0}}
 
 
-def _world(seed: int = 0, crop: str = "rose", **plant: float) -> tuple[E._World, list]:
-    scenario = scenario_from_dict({**SMALL, "crop": crop, "plant": {**SMALL["plant"], **plant}})
+def _world(
+    seed: int = 0, crop: str = "rose", harvester: dict | None = None, **plant: float
+) -> tuple[E._World, list]:
+    scenario = scenario_from_dict(
+        {**SMALL, "crop": crop, "plant": {**SMALL["plant"], **plant}, "harvester": harvester or {}}
+    )
     w = E._setup(scenario, seed, video=False)
     return w, scene_truth(w.model, w.data, w.scene, None)
 
 
-def _run_plan(
-    w: E._World, cut_world: np.ndarray, probes: tuple[float, ...] = E.PROBE_STEPS_M["rose"]
-) -> tuple[list[int], int]:
+def _run_plan(w: E._World, cut_world: np.ndarray) -> tuple[list[int], int]:
     """Plan and execute one harvest; the stems cut and the regrips the encoders asked for."""
     drop = E._drop_position(w)
     plan = plan_harvest(
@@ -37,9 +40,9 @@ def _run_plan(
         w.to_arm(cut_world),
         drop,
         clipper_start=float(w.data.ctrl[w.clipper_act]),
-        config=E.HARVEST_CONFIG,
+        config=w.strategy.first,
     )
-    cuts, finished, regrips = E._execute(w, plan, drop, E.HARVEST_CONFIG, 1e9, probes)
+    cuts, finished, regrips = E._execute(w, plan, drop, w.strategy.first, 1e9)
     assert finished
     return cuts + E._hold(w, 0.6), regrips
 
@@ -128,41 +131,56 @@ def test_jaws_shut_on_nothing_reach_deeper_and_cut() -> None:
         w.renderer.close()
 
 
-def test_a_litchi_twig_in_the_throat_is_closed_on_nearer_and_cut() -> None:
-    """Aimed 3 cm past the twig: it ends in the throat behind the pads, the jaws shut on nothing,
-    and the litchi probe closes nearer, on it."""
-    w, truth = _world(crop="litchi")
+def _twig_in_the_throat(harvester: dict | None = None) -> tuple[list[int], int, bool]:
+    """A litchi cluster aimed 3 cm past its twig: the stems cut, the regrips, whether the
+    cluster lies in the bin."""
+    w, truth = _world(crop="litchi", harvester=harvester)
     try:
         i = _nearest(truth)
         cut = np.array(truth[i].cut_point)
         away = cut * np.array([1.0, 1.0, 0.0]) / np.hypot(*cut[:2])  # arm base at origin
-        cuts, regrips = _run_plan(w, cut + 0.03 * away, E.PROBE_STEPS_M["litchi"])
-        assert regrips == 1  # the first probe found it (probing deeper pushed it further in)
-        assert cuts == [i]
-        # held between the pads, not in the throat: the cluster reaches the bin
-        assert E._in_bin(w.model, w.data, w.data.body(w.scene.bloom_bodies[i]).xpos.copy())
+        cuts, regrips = _run_plan(w, cut + 0.03 * away)
+        in_bin = E._in_bin(w.model, w.data, w.data.body(w.scene.bloom_bodies[i]).xpos.copy())
+        return [c - i for c in cuts], regrips, in_bin
     finally:
         w.renderer.close()
 
 
+def test_a_litchi_twig_in_the_throat_is_closed_on_nearer_and_cut() -> None:
+    """Aimed 3 cm past the twig: it ends in the throat behind the pads, the jaws shut on nothing,
+    and the litchi probe closes nearer, on it."""
+    cuts, regrips, in_bin = _twig_in_the_throat()
+    assert regrips == 1  # the first probe found it (probing deeper pushed it further in)
+    assert cuts == [0]  # (offsets from the unit's index: its stem alone)
+    assert in_bin  # held between the pads, not in the throat
+
+
+def test_the_scenario_sets_the_regrips() -> None:
+    """The same close with no regrip allowed (`[harvester] max_regrips = 0`): the twig in the
+    throat is cut there but not held, and the cluster falls short of the bin."""
+    cuts, regrips, in_bin = _twig_in_the_throat({"max_regrips": 0})
+    assert (cuts, regrips, in_bin) == ([0], 0, False)
+
+
 def test_regrip_rules_from_the_clipper_encoders() -> None:
-    assert E._regrip_for(-0.004, -0.004, -0.004) == {"advance_m": E.PROBE_STEP_M}  # shut
+    rose = PROBE_STEPS_M["rose"][0]
+    assert E._regrip_for(-0.004, -0.004, -0.004, rose) == {"advance_m": rose}  # shut
     # a litchi twig hangs free and mostly slips into the throat: the first probe is nearer
-    litchi = E.PROBE_STEPS_M["litchi"]
+    litchi = PROBE_STEPS_M["litchi"]
     assert litchi[0] < 0 < litchi[0] + litchi[1]
     assert E._regrip_for(-0.004, -0.004, -0.004, litchi[0]) == {"advance_m": litchi[0]}
-    assert E._regrip_for(0.0015, 0.010, -0.007) is None  # a stem between the pads
+    assert E._regrip_for(0.0015, 0.010, -0.007, rose) is None  # a stem between the pads
     # Shut, but the left jaw was held 30 mm out while the right one swung across to it: the
     # stem stands on the left; come in again centred there, and deeper.
-    how = E._regrip_for(-0.003, 0.030, -0.036)
+    how = E._regrip_for(-0.003, 0.030, -0.036, rose)
     assert how == {
-        "advance_m": E.PROBE_STEP_M,
+        "advance_m": rose,
         "back_m": E.REGRIP_BACK_M,
         "lateral_m": pytest.approx(0.033),
     }
     # Stopped wide: the left pad on a stem 20 mm out, the right pad crossed over onto one
     # near the centre line; come in again centred on that one, opened halfway to the other.
-    how = E._regrip_for(0.0085, 0.019, -0.002)
+    how = E._regrip_for(0.0085, 0.019, -0.002, rose)
     assert how is not None
     right_face = -(-0.002 + E.PAD_FACE_M)
     assert how["lateral_m"] == pytest.approx(right_face + E.STEM_RADIUS_M)

@@ -91,6 +91,11 @@ def test_converged_cameras_aim_at_the_look_at_point(name: str) -> None:
         ({"plant": {"bloom_height_m": [1.0, 0.5]}}, "bloom_height_m"),
         ({"events": [{"kind": "camera_shift", "time_s": 1.0, "camera": 5}]}, "events[0].camera"),
         ({"crop": "tulip"}, "crop: must be one of litchi, rose"),
+        ({"harvester": {"approach_opening_mm": 40.0}}, "harvester.approach_opening_mm"),
+        ({"harvester": {"max_attempts": 0}}, "harvester.max_attempts"),
+        ({"harvester": {"probe_steps_mm": []}}, "probe_steps_mm must list 1 or more"),
+        ({"harvester": {"vision": "best"}}, "harvester.vision"),
+        ({"harvester": {"vision_method": "fused"}}, "'fused' needs 3 or more cameras"),
     ],
 )
 def test_bad_scenarios_name_the_key(data: dict, key: str) -> None:
