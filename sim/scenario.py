@@ -182,6 +182,22 @@ class EpisodeConfig(_Section):
     physics_dt_s: float = Field(0.002, gt=0.0, le=0.01)
 
 
+class ClipperConfig(_Section):
+    """The clipper's hardware, where a design may differ from the shipped arm
+    (assets/arm/arm.xml; the geometry of jaws and pads is the file's).
+
+    Attributes:
+        grip_force_n: The most each jaw squeezes with [N] (the drive's force limit: the
+            mean half-gap's tendon carries twice this). A cut unit is held by the pads'
+            friction alone, so this sets how hard a swing it survives.
+        pad_friction: Sliding friction coefficient of the rubber pads (their torsional and
+            rolling friction stay the file's).
+    """
+
+    grip_force_n: float = Field(8.0, gt=0.0, le=50.0)
+    pad_friction: float = Field(1.2, gt=0.0, le=3.0)
+
+
 class HarvesterConfig(_Section):
     """How the harvester goes about each unit: the strategy a harvester's designer tunes.
 
@@ -270,6 +286,7 @@ class Scenario(_Section):
     lighting: LightingConfig = LightingConfig()
     noise: NoiseConfig = NoiseConfig()
     episode: EpisodeConfig = EpisodeConfig()
+    clipper: ClipperConfig = ClipperConfig()
     harvester: HarvesterConfig = HarvesterConfig()
     events: tuple[Event, ...] = ()
 

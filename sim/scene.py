@@ -25,7 +25,7 @@ from sim.errors import SceneError
 from sim.plants.litchi import build_litchi
 from sim.plants.rose import build_rose
 from sim.plants.spec import BloomSpec, GeomSpec, PlantSpec
-from sim.scenario import CameraConfig, LightingConfig, PlantConfig, Scenario
+from sim.scenario import CameraConfig, ClipperConfig, LightingConfig, PlantConfig, Scenario
 from sim.seeding import streams
 
 ASSETS_DIR = Path(
@@ -376,6 +376,15 @@ def _attach_asset(root: mjcf.RootElement, path: Path, model_name: str) -> mjcf.R
     return child
 
 
+def _fit_clipper(arm: mjcf.RootElement, clipper: ClipperConfig) -> None:
+    """The scenario's clipper drive and pads on the arm asset: each jaw gets half the mean
+    half-gap tendon's force (its joints' coefficients are 0.5)."""
+    drive = arm.find("actuator", "clipper")
+    drive.forcerange = [-2.0 * clipper.grip_force_n, 2.0 * clipper.grip_force_n]
+    pad = arm.find("default", "pad").geom
+    pad.friction = [clipper.pad_friction, *(float(f) for f in pad.friction[1:])]
+
+
 def build_scene(scenario: Scenario, seed: int) -> Scene:
     """Build the MJCF scene of a scenario for one seed (a pure function of both)."""
     rng = streams(seed)
@@ -394,6 +403,7 @@ def build_scene(scenario: Scenario, seed: int) -> Scene:
     intensity = _add_lights(root, scenario.lighting, rng["lighting"])
 
     arm = _attach_asset(root, ARM_XML, ARM_PREFIX.rstrip("/"))
+    _fit_clipper(arm, scenario.clipper)
     clipper_cam = None
     if scenario.cameras.clipper_camera:
         clipper = arm.find("body", "clipper")

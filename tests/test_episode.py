@@ -22,10 +22,11 @@ SMALL = {"plant": {"blooms": 3}, "episode": {"time_limit_s": 40.0}}
 
 
 def _world(
-    seed: int = 0, crop: str = "rose", harvester: dict | None = None, **plant: float
+    seed: int = 0, crop: str = "rose", sections: dict | None = None, **plant: float
 ) -> tuple[E._World, list]:
+    """A small scene's world; `sections` adds scenario tables (e.g. {"clipper": {...}})."""
     scenario = scenario_from_dict(
-        {**SMALL, "crop": crop, "plant": {**SMALL["plant"], **plant}, "harvester": harvester or {}}
+        {**SMALL, "crop": crop, "plant": {**SMALL["plant"], **plant}, **(sections or {})}
     )
     w = E._setup(scenario, seed, video=False)
     return w, scene_truth(w.model, w.data, w.scene, None)
@@ -86,6 +87,47 @@ def test_jaws_on_a_stem_cut_it_and_friction_carries_the_bloom_to_the_bin() -> No
         w.renderer.close()
 
 
+def test_a_drive_too_weak_to_close_on_the_stem_cuts_nothing() -> None:
+    """The same close with a clipper drive of 2 N a jaw (`[clipper] grip_force_n`, instead of
+    8 N): the pads do not squeeze the stem past the cut rule's closure, nothing is cut, and the
+    encoders, reading the jaws wide, ask for the regrips."""
+    w, truth = _world(sections={"clipper": {"grip_force_n": 2.0}})
+    try:
+        i = _nearest(truth)
+        cuts, regrips = _run_plan(w, np.array(truth[i].cut_point))
+        assert cuts == []
+        assert regrips == 2
+        assert all(w.data.eq_active[w.cutter.weld])
+    finally:
+        w.renderer.close()
+
+
+@pytest.mark.parametrize(("pad_friction", "held"), [(1.2, True), (0.005, False)])
+def test_only_the_pads_friction_holds_the_bloom_on_the_carry(
+    pad_friction: float, held: bool
+) -> None:
+    """Cut at the true cut point, carried to the bin with the jaws still closed: rubber pads
+    (`[clipper] pad_friction` 1.2, the default) hold the bloom in the jaws; near-frictionless
+    ones let its stub slide out and the bloom falls on the way."""
+    w, truth = _world(sections={"clipper": {"pad_friction": pad_friction}})
+    try:
+        i = _nearest(truth)
+        plan = plan_harvest(
+            w.arm, w.q(), w.to_arm(np.array(truth[i].cut_point)), E._drop_position(w),
+            clipper_start=float(w.data.ctrl[w.clipper_act]), config=w.strategy.first,
+        )  # fmt: skip
+        assert plan.segments[-1].label == "open"
+        cuts: list[int] = []
+        for seg in plan.segments[:-1]:  # all but the opening over the bin
+            E._follow(w, seg.trajectory, seg.trajectory.q[:, 4], 1e9, cuts)
+        assert cuts == [i]
+        site = w.data.site(f"{E.ARM_PREFIX}cut_point").xpos
+        gap = np.linalg.norm(w.data.body(w.scene.bloom_bodies[i]).xpos - site)
+        assert (gap < 0.1) == held
+    finally:
+        w.renderer.close()
+
+
 def test_a_bloom_on_a_bending_cane_is_cut_and_carried_to_the_bin() -> None:
     """Flexible canes (docs/scene.md): the plant that holds the stem can move; the cut, the
     carry and the drop work as on the fixed shrub, and the cane is not dragged along."""
@@ -134,7 +176,7 @@ def test_jaws_shut_on_nothing_reach_deeper_and_cut() -> None:
 def _twig_in_the_throat(harvester: dict | None = None) -> tuple[list[int], int, bool]:
     """A litchi cluster aimed 3 cm past its twig: the stems cut, the regrips, whether the
     cluster lies in the bin."""
-    w, truth = _world(crop="litchi", harvester=harvester)
+    w, truth = _world(crop="litchi", sections={"harvester": harvester or {}})
     try:
         i = _nearest(truth)
         cut = np.array(truth[i].cut_point)

@@ -62,6 +62,22 @@ def test_arm_has_four_dof_and_a_clipper() -> None:
         assert model.jnt_limited[model.joint(j).id]
 
 
+def test_the_scenario_sets_the_clippers_drive_and_pads() -> None:
+    """`[clipper]`: each jaw's force limit and the pads' friction reach the compiled model;
+    the defaults are the arm file's."""
+
+    def compiled(clipper: dict) -> tuple[np.ndarray, np.ndarray]:
+        model = build_scene(scenario_from_dict({"clipper": clipper}), 0).compile()
+        drive = model.actuator(f"{ARM_PREFIX}clipper").forcerange
+        pad = model.geom(f"{ARM_PREFIX}pad_left").friction
+        return drive, pad
+
+    drive, pad = compiled({})
+    assert drive.tolist() == [-16.0, 16.0] and pad.tolist() == [1.2, 0.02, 0.001]  # arm.xml
+    drive, pad = compiled({"grip_force_n": 3.0, "pad_friction": 0.7})
+    assert drive.tolist() == [-6.0, 6.0] and pad.tolist() == [0.7, 0.02, 0.001]
+
+
 @pytest.mark.parametrize("crop", CROPS)
 def test_releasing_one_weld_drops_only_that_bloom(crop: str) -> None:
     scene = build_scene(default_scenario(crop), 1)
