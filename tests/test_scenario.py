@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -137,6 +138,33 @@ def test_cli_unknown_scenario_lists_the_shipped_ones(
     assert main(["scene", "no_such_scenario", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "no_such_scenario" in err and "rose_default" in err
+
+
+@pytest.mark.parametrize(
+    ("override", "needle"),
+    [
+        ("harvester.max_attempts=0", "harvester.max_attempts"),
+        ("plant.bloomz=3", "unknown key 'bloomz' in plant"),
+        ("harvester.max_attempts=1,2", "one value here"),
+        ("plant.blooms", "expected KEY=VALUE"),
+    ],
+)
+def test_cli_bad_set_exits_2_with_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], override: str, needle: str
+) -> None:
+    for command in ("scene", "run", "calibrate"):
+        assert main([command, "--set", override, "--out", str(tmp_path / "out")]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_set_changes_the_scenario(tmp_path: Path) -> None:
+    """`--set` on one run: the scene and its truth are those of the changed scenario."""
+    out = tmp_path / "scene"
+    assert main(["scene", "--set", "plant.blooms=3", "--set", "plant.leaves=20",
+                 "--out", str(out), "--quiet"]) == 0  # fmt: skip
+    assert len(json.loads((out / "truth.json").read_text())["blooms"]) == 3
 
 
 def test_cli_negative_seed(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

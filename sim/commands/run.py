@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from sim.commands.scene import add_scenario_arguments
+from sim.commands.scene import add_scenario_arguments, scenario_from_args
 
 
 def register(subparsers: Any) -> None:
@@ -49,12 +49,9 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from sim.episode import run_episode
-    from sim.errors import HarvestError, ScenarioError
-    from sim.scenario import load_scenario
+    from sim.errors import HarvestError
 
-    if args.seed < 0:
-        raise ScenarioError(f"--seed must be >= 0, got {args.seed}")
-    scenario = load_scenario(args.scenario, args.crop)
+    scenario = scenario_from_args(args)
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

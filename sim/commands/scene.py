@@ -5,7 +5,10 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from sim.scenario import Scenario
 
 
 def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
@@ -19,6 +22,29 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
         "--crop", choices=("rose", "litchi"), default=None, help="crop (default: rose)"
     )
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    parser.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="change one value of the scenario, e.g. harvester.max_attempts=3 or "
+        "plant.blooms=6 (a TOML value; repeatable; sweeps: harvest campaign)",
+    )  # fmt: skip
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    """The scenario the arguments name, with their `--set` values; the seed checked."""
+    from sim.campaign import apply_overrides, parse_sweep
+    from sim.errors import ScenarioError
+    from sim.scenario import load_scenario
+
+    if args.seed < 0:
+        raise ScenarioError(f"--seed must be >= 0, got {args.seed}")
+    scenario = load_scenario(args.scenario, args.crop)
+    pairs = []
+    for text in args.overrides:
+        sweep = parse_sweep(text)
+        if len(sweep.values) != 1:
+            raise ScenarioError(f"--set {text!r}: one value here (harvest campaign sweeps them)")
+        pairs.append((sweep.key, sweep.values[0]))
+    return apply_overrides(scenario, pairs) if pairs else scenario
 
 
 def register(subparsers: Any) -> None:
@@ -37,13 +63,9 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Build, settle, render and write the scene."""
-    from sim.errors import ScenarioError
-    from sim.scenario import load_scenario
     from sim.snapshot import take_snapshot, write_snapshot
 
-    if args.seed < 0:
-        raise ScenarioError(f"--seed must be >= 0, got {args.seed}")
-    scenario = load_scenario(args.scenario, args.crop)
+    scenario = scenario_from_args(args)
     t0 = time.perf_counter()
     snap = take_snapshot(scenario, args.seed)
     files = write_snapshot(snap, args.out)

@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from sim.commands.scene import add_scenario_arguments
+from sim.commands.scene import add_scenario_arguments, scenario_from_args
 
 # vision.pipeline.METHODS, spelled out: the parser is built without importing OpenCV
 METHODS = ("epipolar", "ncc", "multi", "fused")
@@ -163,14 +163,11 @@ def run_calibrate(args: argparse.Namespace) -> int:
     """Render the board, calibrate, compare with the true rig, write rig.json."""
     from sim.calibration_scene import render_board_views
     from sim.errors import ScenarioError
-    from sim.scenario import load_scenario
     from vision.calibration import calibrate_rig, compare_rigs
 
-    if args.seed < 0:
-        raise ScenarioError(f"--seed must be >= 0, got {args.seed}")
+    scenario = scenario_from_args(args)
     if args.poses < 15:
         raise ScenarioError(f"--poses must be >= 15, got {args.poses}")
-    scenario = load_scenario(args.scenario, args.crop)
     views = render_board_views(scenario, args.seed, args.poses)
     # The mast pose of camera 0 is taken as known; intrinsics and relative poses are calibrated.
     res = calibrate_rig(views.views, views.board, views.rig.names, anchor=views.rig[0])
