@@ -893,7 +893,7 @@ def _split_one_view(
         if over[0] == over[1]:
             return []
         m = 0 if over[0] else 1  # the view that merges
-    others = [segs[mt.cameras[1 - m]].regions[k] for k in unmatched[1 - m]]
+    others = [segs[mt.cameras[1 - m]].regions[k] for k in unmatched[mt.cameras[1 - m]]]
     if not others:
         return []
     partners = [pq for rc in others for pq in ((regions[1 - m], rc), (rc, regions[1 - m]))]
