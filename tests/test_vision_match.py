@@ -28,6 +28,7 @@ from vision.pipeline import (
     CLOSE_AT_PX_PER_M,
     CLOSE_MIN_TARGETS,
     MIN_AGREEMENT,
+    SPLIT_AREA_RATIO,
     PipelineParams,
     border_pixels,
     closing_for,
@@ -655,11 +656,12 @@ def test_wide_blooms_stacked_across_the_lines_split_the_same_way_in_both_views(
 
 
 def _one_view_merge(
-    dx: float, dz: float = 0.004, shift_px: float = 0.0
+    dx: float, dz: float = 0.004, shift_px: float = 0.0, back_radius: float = 0.03
 ) -> tuple[list[np.ndarray], Rig, np.ndarray]:
     """A bloom 0.9 m away and one 20 cm behind it, `dx` to its right and `dz` above: they merge
     into one region in one view and stand apart in the other (the disparities differ). With
-    `shift_px`, view a's principal point moves that far left (its image content with it)."""
+    `shift_px`, view a's principal point moves that far left (its image content with it); the
+    front bloom's radius is 30 mm, the back one's `back_radius`."""
     rig = line_rig(2, 0.1)
     if shift_px:
         K = rig[0].K.copy()
@@ -669,9 +671,12 @@ def _one_view_merge(
     images = []
     for cam in rig.cameras:
         im = np.full((cam.height, cam.width, 3), (60, 110, 70), np.uint8)
-        for c, colour in ((blooms[1], (150, 120, 235)), (blooms[0], (120, 60, 220))):
+        for c, radius, colour in (
+            (blooms[1], back_radius, (150, 120, 235)),
+            (blooms[0], 0.03, (120, 60, 220)),
+        ):
             uv = np.round(cam.project(c[None])[0] * 16).astype(int)
-            r = cam.K[0, 0] * 0.03 / cam.depth(c[None])[0] * 16
+            r = cam.K[0, 0] * radius / cam.depth(c[None])[0] * 16
             axes = (round(r), round(0.6 * r))
             cv2.ellipse(im, (int(uv[0]), int(uv[1])), axes, 0, 0, 360, colour, -1, cv2.LINE_AA, 4)
         images.append(im)
@@ -688,6 +693,27 @@ def test_two_blooms_that_one_view_merges_give_two_targets(dx: float) -> None:
     d = np.linalg.norm(pos[:, None] - blooms[None], axis=2)
     assert d.shape == (2, 2) and np.all(d.min(axis=0) < 0.008)  # measured 6.4 / 4.2, 4.4 / 1.2
     assert np.all(d.min(axis=1) < 0.008)
+
+
+@pytest.mark.parametrize(("dx", "regions"), [(0.05, [1, 2]), (-0.05, [2, 1])])
+def test_a_smaller_bloom_that_one_view_merges_into_a_matched_one_gives_its_target(
+    dx: float, regions: list[int]
+) -> None:
+    """The back bloom smaller (25 mm): the merged region is less than `SPLIT_AREA_RATIO` times
+    the front bloom's region it is matched with, and no check rejects the match. The other
+    view's unmatched region of the back bloom, carried by the match's disparity, lies inside
+    the merged region and makes up its area: the region is cut, and each half, agreeing with
+    its partner as a match must, gives its bloom's target (before, the back bloom had none)."""
+    images, rig, blooms = _one_view_merge(dx, 0.0, back_radius=0.025)
+    segs = [segment_rose(im) for im in images]
+    assert [len(sg.regions) for sg in segs] == regions
+    merged, apart = (0, 1) if regions == [1, 2] else (1, 0)
+    front = max(segs[apart].regions, key=lambda r: r.area)
+    assert segs[merged].regions[0].area < SPLIT_AREA_RATIO * front.area
+    pos = np.array([t.position for t in run_pipeline(images, rig, "rose").targets]).reshape(-1, 3)
+    d = np.linalg.norm(pos[:, None] - blooms[None], axis=2)
+    assert d.shape == (2, 2)  # measured 8.1 / 5.2 and 0.5 / 2.6 mm
+    assert np.all(d.min(axis=0) < 0.01) and np.all(d.min(axis=1) < 0.01)
 
 
 @pytest.mark.parametrize(("dx", "dz", "regions"), [(0.03, 0.04, [1, 2]), (-0.05, 0.03, [2, 1])])

@@ -478,7 +478,7 @@ def _localize(
                 halves += [(t, mt, z, False) for t, z in parts]
             continue
         if split_merged and not parts:
-            parts = _merged_in_one_view(segs, rig, mt, p, unmatched)
+            parts = _merged_in_one_view(segs, rig, mt, p, unmatched, min_agreement)
         if parts:
             halves += [(t, mt, z, False) for t, z in parts]
             continue
@@ -875,6 +875,7 @@ def _split_one_view(
     p: PipelineParams,
     unmatched: Sequence[Sequence[int]],
     m: int | None = None,
+    min_agreement: float = 0.0,
 ) -> list[tuple[Target, FloatArray]]:
     """Targets of two blooms that one view of a stereo match merges and the other separates.
 
@@ -882,7 +883,8 @@ def _split_one_view(
     at the match's depth, if only one is) is cut in two
     (`split_in_two`) and its halves paired with the match's region in the other view and one
     of that view's unmatched regions (`unmatched[c]`: region indices of camera c in no match),
-    the pairing of lowest reprojection error that keeps side-by-side halves in order.
+    the pairing of lowest reprojection error that keeps side-by-side halves in order (with
+    `min_agreement`, only halves whose silhouettes agree at least that, `_half_targets`).
     """
     regions = _match_regions(segs, mt)
     if regions is None:
@@ -900,7 +902,7 @@ def _split_one_view(
     worst, best = _pair_halves(cams, regions[m], m, regions[0].centroid, partners)
     if worst > SPLIT_ONE_VIEW_RMS_PX:
         return []
-    return _half_targets(cams, mt.cameras, best, m, p, SPLIT_ONE_VIEW_RMS_PX)
+    return _half_targets(cams, mt.cameras, best, m, p, SPLIT_ONE_VIEW_RMS_PX, min_agreement)
 
 
 def _pair_halves(
@@ -1040,18 +1042,49 @@ def _merged_in_one_view(
     mt: Match,
     p: PipelineParams,
     unmatched: Sequence[Sequence[int]],
+    min_agreement: float = 0.0,
 ) -> list[tuple[Target, FloatArray]]:
-    """Both halves' targets when one view's region of a stereo match is much the larger
-    (`SPLIT_AREA_RATIO`) and its halves pair with the other view's region and an unmatched one
-    there (`_split_one_view`); else none."""
+    """Both halves' targets when one view's region of a stereo match holds two blooms that the
+    other view shows apart, their halves paired with the other view's region and an unmatched
+    one there (`_split_one_view`): when that region is much the larger (`SPLIT_AREA_RATIO`),
+    or else when an unmatched region of the other view lies inside it (`_partner_inside`) and
+    the halves agree as a match must (`min_agreement`); else none."""
     regions = _match_regions(segs, mt)
     if regions is None:
         return []
     areas = [r.area for r in regions]
+    m = int(np.argmax(areas))
+    guard = 0.0
     if max(areas) < SPLIT_AREA_RATIO * min(areas):
-        return []
-    parts = _split_one_view(segs, rig, mt, np.zeros(2), p, unmatched, int(np.argmax(areas)))
+        if not _partner_inside(segs, mt, regions, m, unmatched):
+            return []
+        guard = min_agreement
+    parts = _split_one_view(segs, rig, mt, np.zeros(2), p, unmatched, m, guard)
     return parts if len(parts) == 2 else []
+
+
+def _partner_inside(
+    segs: Sequence[Segmentation],
+    mt: Match,
+    regions: Sequence[Region],
+    m: int,
+    unmatched: Sequence[Sequence[int]],
+) -> bool:
+    """Whether a region in no match of the other view than m, carried into view m by the
+    match's disparity, has its centroid inside view m's region, and makes up the difference
+    of the match's areas (`UNMATCHED_AREA_SUM`): the second bloom that view m merges."""
+    big, small = regions[m], regions[1 - m]
+    c = mt.cameras[1 - m]
+    shift = mt.pixels[m] - mt.pixels[1 - m]
+    lo, hi = UNMATCHED_AREA_SUM
+    for k in unmatched[c]:
+        r = segs[c].regions[k]
+        if not lo <= (small.area + r.area) / big.area <= hi:
+            continue
+        u, v = np.round(r.centroid + shift).astype(int) - np.array(big.bbox[:2])
+        if 0 <= v < big.mask.shape[0] and 0 <= u < big.mask.shape[1] and big.mask[v, u]:
+            return True
+    return False
 
 
 def solidity(r: Region) -> float:
