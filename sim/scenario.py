@@ -201,7 +201,7 @@ class ClipperConfig(_Section):
 class HarvesterConfig(_Section):
     """How the harvester goes about each unit: the strategy a harvester's designer tunes.
 
-    Every default is the measured setting of `sim.episode` (docs/harvest.md); None takes the
+    Every default is the measured setting of `sim.strategy` (docs/harvest.md); None takes the
     crop's own.
 
     Attributes:
@@ -291,7 +291,7 @@ class Scenario(_Section):
     events: tuple[Event, ...] = ()
 
     @model_validator(mode="after")
-    def _events(self) -> Scenario:
+    def _across_sections(self) -> Scenario:
         if self.harvester.vision_method == "fused" and self.cameras.count < 3:
             raise ValueError(
                 f"harvester.vision_method 'fused' needs 3 or more cameras, the rig has "

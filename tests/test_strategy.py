@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import get_args
 
 import pytest
 
 from robot import Arm
 from sim.campaign import make_plan, parse_sweep
 from sim.errors import ScenarioError
-from sim.scenario import default_scenario, scenario_from_dict
+from sim.scenario import HarvesterConfig, default_scenario, scenario_from_dict
 from sim.strategy import (
     HARVEST_VISION,
     PLAN_CONFIG,
@@ -18,7 +19,7 @@ from sim.strategy import (
     strategy,
 )
 from sim.targets import DEPTH_BIAS_M
-from vision.pipeline import PipelineParams
+from vision.pipeline import METHODS, PipelineParams
 
 
 @pytest.mark.parametrize("crop", ["rose", "litchi"])
@@ -74,3 +75,8 @@ def test_a_campaign_sweeps_the_harvester() -> None:
     plan = make_plan(["rose_default"], (0,), [parse_sweep("harvester.approach_opening_mm=12,20")])
     openings = [spec.scenario["harvester"]["approach_opening_mm"] for spec in plan.episodes]
     assert openings == [12, 20]
+
+
+def test_the_schema_offers_the_pipelines_methods() -> None:
+    (literal, _none) = get_args(HarvesterConfig.model_fields["vision_method"].annotation)
+    assert set(get_args(literal)) == set(METHODS)
