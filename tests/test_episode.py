@@ -278,6 +278,19 @@ def test_same_seed_same_result(small_result: tuple[dict, Path]) -> None:
     assert summary == {k: v for k, v in doc["summary"].items() if "wall" not in k}
 
 
+def test_cli_run_set_changes_the_episode(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`harvest run --set`: the episode is the changed scenario's, and the header says so."""
+    out = tmp_path / "o"
+    sets = ["plant.blooms=2", "episode.time_limit_s=4.0", "harvester.max_attempts=1"]
+    assert main(["run", *(a for s in sets for a in ("--set", s)), "--out", str(out)]) == 0
+    doc = json.loads((out / "result.json").read_text())
+    assert doc["summary"]["total"] == 2
+    assert doc["scenario"]["harvester"]["max_attempts"] == 1
+    assert f"rose_default seed 0 ({', '.join(sets)})" in capsys.readouterr().out
+
+
 def test_cli_run_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("[episode]\ntime_limit_s = -1\n", encoding="utf-8")

@@ -75,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
     tmp.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     tmp.replace(path)  # atomic: a crash never leaves a torn result.json
     if not args.quiet:
-        print(f"{scenario.name} seed {args.seed}")
+        changed = f" ({', '.join(args.overrides)})" if args.overrides else ""
+        print(f"{scenario.name} seed {args.seed}{changed}")
         print(_table(doc))
         if result.error:
             print(f"episode error: {result.error.splitlines()[-1]}")
