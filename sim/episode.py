@@ -580,7 +580,7 @@ def _run(
     harvester = tuple(float(x) for x in w.T_world_arm[1])
     w.truth0 = scene_truth(w.model, w.data, w.scene, None)
     first, images = _perceive(w, crop, scenario)
-    first_targets = _harvest_targets(w, scenario, first)
+    first_targets = _harvest_targets(w, scenario, first, harvester)
     if out is not None:
         _write_overlays(out, images, w.rig, first)
     pending = list(first_targets)
@@ -637,7 +637,7 @@ def _run(
                 progress(len(attempts), len(attempts) + len(pending), target_label(attempt))
             # The scene changed: look again; keep what is new or tried fewer times than allowed.
             loc, _ = _perceive(w, crop, scenario)
-            fresh = _harvest_targets(w, scenario, loc)
+            fresh = _harvest_targets(w, scenario, loc, harvester)
             last_targets = fresh
             pending = [t for t in fresh if _tries(tried, t) < w.strategy.max_attempts]
             # A unit seen before but not in this look (a match that flickers with the noise
@@ -666,13 +666,15 @@ def _run(
     )
 
 
-def _harvest_targets(w: _World, scenario: Scenario, loc: Localization) -> list[HarvestTarget]:
-    """The units to harvest from one look's localisation."""
+def _harvest_targets(
+    w: _World, scenario: Scenario, loc: Localization, harvester: tuple[float, ...]
+) -> list[HarvestTarget]:
+    """The units to harvest from one look's localisation (`harvester`: the arm base, world)."""
     return harvest_targets(
         loc.targets,
         scenario.crop,
         scenario.plant,
-        tuple(float(x) for x in w.T_world_arm[1]),
+        harvester,
         views=(loc.segmentations, w.rig),
         depth_bias_m=w.strategy.depth_bias_m,
     )

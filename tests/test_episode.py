@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from robot import plan_harvest
+from robot import HarvestPlan, plan_harvest
 from sim import episode as E  # noqa: N812
 from sim.cli import main
 from sim.results import FAILURES
@@ -32,18 +32,22 @@ def _world(
     return w, scene_truth(w.model, w.data, w.scene, None)
 
 
-def _run_plan(w: E._World, cut_world: np.ndarray) -> tuple[list[int], int]:
-    """Plan and execute one harvest; the stems cut and the regrips the encoders asked for."""
-    drop = E._drop_position(w)
-    plan = plan_harvest(
+def _plan(w: E._World, cut_world: np.ndarray) -> HarvestPlan:
+    """The harvest plan of one cut point (world frame), from where the arm stands."""
+    return plan_harvest(
         w.arm,
         w.q(),
         w.to_arm(cut_world),
-        drop,
+        E._drop_position(w),
         clipper_start=float(w.data.ctrl[w.clipper_act]),
         config=w.strategy.first,
     )
-    cuts, finished, regrips = E._execute(w, plan, drop, w.strategy.first, 1e9)
+
+
+def _run_plan(w: E._World, cut_world: np.ndarray) -> tuple[list[int], int]:
+    """Plan and execute one harvest; the stems cut and the regrips the encoders asked for."""
+    plan = _plan(w, cut_world)
+    cuts, finished, regrips = E._execute(w, plan, E._drop_position(w), w.strategy.first, 1e9)
     assert finished
     return cuts + E._hold(w, 0.6), regrips
 
@@ -112,10 +116,7 @@ def test_only_the_pads_friction_holds_the_bloom_on_the_carry(
     w, truth = _world(sections={"clipper": {"pad_friction": pad_friction}})
     try:
         i = _nearest(truth)
-        plan = plan_harvest(
-            w.arm, w.q(), w.to_arm(np.array(truth[i].cut_point)), E._drop_position(w),
-            clipper_start=float(w.data.ctrl[w.clipper_act]), config=w.strategy.first,
-        )  # fmt: skip
+        plan = _plan(w, np.array(truth[i].cut_point))
         assert plan.segments[-1].label == "open"
         cuts: list[int] = []
         for seg in plan.segments[:-1]:  # all but the opening over the bin

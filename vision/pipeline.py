@@ -30,6 +30,7 @@ from vision.match import (
     get_matcher,
     line_frame,
     refine_match,
+    region_at,
     silhouette_agreement,
 )
 from vision.segment import (
@@ -1004,7 +1005,6 @@ def _split_merge(
     and one of `others`, or two of `others`) whose areas add up to its own: [(reprojection
     error, m, r, the pairing)] when that error is at most `SPLIT_ONE_VIEW_RMS_PX` and every
     pair's silhouettes agree at least `min_agreement`, else []."""
-    lo, hi = UNMATCHED_AREA_SUM
     reach = np.sqrt(r.area / np.pi)
     near = [
         q
@@ -1015,7 +1015,7 @@ def _split_merge(
         two = list(itertools.permutations(near, 2))
     else:
         two = [pq for q in near for pq in ((fixed, q), (q, fixed))]
-    partners = [(a, b) for a, b in two if lo <= r.area / (a.area + b.area) <= hi]
+    partners = [(a, b) for a, b in two if _adds_up(r, a, b)]
     if not partners:
         return []
     uv0 = r.centroid if m == 0 else partners[0][0].centroid
@@ -1071,20 +1071,25 @@ def _partner_inside(
     unmatched: Sequence[Sequence[int]],
 ) -> bool:
     """Whether a region in no match of the other view than m, carried into view m by the
-    match's disparity, has its centroid inside view m's region, and makes up the difference
-    of the match's areas (`UNMATCHED_AREA_SUM`): the second bloom that view m merges."""
-    big, small = regions[m], regions[1 - m]
+    match's disparity, has its centroid inside view m's region, and with the match's region
+    there makes up its area: their sum over it within `UNMATCHED_AREA_SUM`'s bounds (the
+    merged area 0.87-1.67 times the sum; the merged-over-sum ratio of `_adds_up` measured one
+    false target more on rose_dense 0-35, nothing else changed)."""
     c = mt.cameras[1 - m]
     shift = mt.pixels[m] - mt.pixels[1 - m]
     lo, hi = UNMATCHED_AREA_SUM
-    for k in unmatched[c]:
-        r = segs[c].regions[k]
-        if not lo <= (small.area + r.area) / big.area <= hi:
-            continue
-        u, v = np.round(r.centroid + shift).astype(int) - np.array(big.bbox[:2])
-        if 0 <= v < big.mask.shape[0] and 0 <= u < big.mask.shape[1] and big.mask[v, u]:
-            return True
-    return False
+    return any(
+        lo <= (regions[1 - m].area + r.area) / regions[m].area <= hi
+        and region_at(segs[mt.cameras[m]], r.centroid + shift) == mt.regions[m]
+        for r in (segs[c].regions[k] for k in unmatched[c])
+    )
+
+
+def _adds_up(merged: Region, a: Region, b: Region) -> bool:
+    """Whether two regions' areas add up to a merged one's (`UNMATCHED_AREA_SUM`: its area
+    over theirs; the blooms hide a little of each other where they overlap)."""
+    lo, hi = UNMATCHED_AREA_SUM
+    return lo <= merged.area / (a.area + b.area) <= hi
 
 
 def solidity(r: Region) -> float:
