@@ -285,6 +285,25 @@ def test_edges_recover_disparity_behind_a_nearer_occluder() -> None:
     assert abs(full[0] - rig[1].project(X)[0, 0]) < 0.25
 
 
+def test_ends_that_agree_with_the_centroids_are_averaged_with_them() -> None:
+    """Where both sides' ends give a disparity within `centroid_blend_px` of the centroids',
+    the pixel is the mean of the two estimates; farther apart, the ends' alone."""
+    rig = line_rig(2, 0.1)
+    segs = _segs(rig, np.array([[0.0, 0.9, 0.0]]), np.random.default_rng(0), 0.0)
+    ra, rb = segs[0].regions[0], segs[1].regions[0]
+    off = EdgeParams(centroid_blend_px=0.0)
+    for shift, blended in ((0.6, True), (-0.8, True), (1.5, False)):
+        # b's centroid moved along the line, as its moments would be by a ragged outline
+        moved = replace(rb, centroid=rb.centroid + np.array([shift, 0.0]))
+        alone = edge_pixel(rig[0], rig[1], ra, moved, off)
+        pixel = edge_pixel(rig[0], rig[1], ra, moved)
+        assert alone is not None and pixel is not None
+        assert abs(alone[0] - rb.centroid[0]) < 0.25  # the ends follow the masks, not the centroid
+        want = 0.5 * (alone[0] + moved.centroid[0]) if blended else alone[0]
+        assert pixel[0] == pytest.approx(want, abs=1e-6)
+        assert pixel[1] == pytest.approx(alone[1], abs=1e-9)
+
+
 def test_plausibility_rejects_merged_and_border_cut_regions() -> None:
     rig = line_rig(2, 0.1)
     cam = rig[0]

@@ -942,6 +942,13 @@ class EdgeParams:
             it (the cane's edge) [px] ...
         bridge_front_px: ... and the cane's shift, from where the bloom resumes inside it,
             at least this much nearer than the near side's [px].
+        centroid_blend_px: Where both sides' ends were kept and their disparity lies within
+            this of the centroids' (b's centroid's place along a's centroid's line), the
+            disparity is the mean of the two: two estimates of one disparity with errors of
+            their own (the ends' sub-pixel crossings, the centroids' whole-mask moments).
+            Mean 3D error of the seen blooms, rose_default 0-63: 3.35 -> 3.08 mm, held-out
+            seeds 224-287 3.18 -> 2.79 mm, the same blooms found (docs/vision.md). 0 turns it
+            off [px].
     """
 
     blur_px: float = 0.7
@@ -965,6 +972,7 @@ class EdgeParams:
     bridge_min_frac: float = 0.25
     bridge_edge_px: float = 3.0
     bridge_front_px: float = 4.0
+    centroid_blend_px: float = 1.0
 
 
 def _line_profile(
@@ -1188,6 +1196,9 @@ def silhouette_ends(
                     inner = _bridged(views, bases, e, s, prof.reshape(2, T, -1), x, far, p)
                     if _beyond_cane(inner, x, ok, far, near_shift, p):
                         shift = near_shift
+    if not one_side and abs(shift) < p.centroid_blend_px:
+        # two estimates of one disparity that agree: their mean (b's centroid is at shift 0)
+        shift *= 0.5
     return Ends(np.asarray(q0 + shift * e, dtype=np.float64), one_side, step)
 
 
