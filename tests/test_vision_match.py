@@ -304,6 +304,32 @@ def test_ends_that_agree_with_the_centroids_are_averaged_with_them() -> None:
         assert pixel[1] == pytest.approx(alone[1], abs=1e-9)
 
 
+def test_each_estimate_that_agrees_with_the_ends_lowers_the_error() -> None:
+    """On synthetic rose scenes (leaves in front, sensor noise), the ends' disparity alone, then
+    averaged with the centroids' where they agree, then moved towards the alignment's peak
+    near it: the mean error of the targets falls at each step, with the same targets found."""
+    rig = line_rig(2, 0.1)
+    steps = (
+        EdgeParams(centroid_blend_px=0.0, align_blend_px=0.0),
+        EdgeParams(align_blend_px=0.0),
+        EdgeParams(),
+    )
+    errors: list[list[float]] = [[] for _ in steps]
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        scene = make_scene(rng, "rose")
+        images = [v.image for v in render_rig(scene, rig, rng)]
+        centres = np.array([b.centre for b in scene.blooms])
+        for errs, ends in zip(errors, steps, strict=True):
+            for t in run_pipeline(images, rig, "rose", params=PipelineParams(ends=ends)).targets:
+                d = float(np.linalg.norm(centres - t.position, axis=1).min())
+                if d < 0.025:
+                    errs.append(d)
+    assert len({len(e) for e in errors}) == 1 and len(errors[0]) > 60
+    means = [float(np.mean(e)) for e in errors]  # (measured 6.04, 5.89, 5.84 mm)
+    assert means[0] > means[1] > means[2], means
+
+
 def test_plausibility_rejects_merged_and_border_cut_regions() -> None:
     rig = line_rig(2, 0.1)
     cam = rig[0]

@@ -721,14 +721,21 @@ def line_frame(
 
 
 def align_pixel(
-    cam_a: Camera, cam_b: Camera, ra: Region, rb: Region, p: AlignParams | None = None
+    cam_a: Camera,
+    cam_b: Camera,
+    ra: Region,
+    rb: Region,
+    p: AlignParams | None = None,
+    near: FloatArray | None = None,
+    reach_px: float = 2.0,
 ) -> tuple[FloatArray, float]:
     """The pixel of b that corresponds to a's centroid, by silhouette alignment.
 
     a's mask is translated along the epipolar line of its centroid; the translation that best
     overlaps b's mask (normalised cross-correlation of the softened masks) maps a's centroid
     into b. Unlike the centroid of b, this is not moved by a part of the bloom that only one
-    camera sees (a leaf in front of it in one view).
+    camera sees (a leaf in front of it in one view). With `near` (a pixel of b's), only the
+    shifts within `reach_px` of its place along the line are searched: the peak near it.
 
     Returns:
         (2,) measured pixel of b [px], and the peak normalised correlation of the two softened
@@ -743,6 +750,8 @@ def align_pixel(
     ca_local = ra.centroid - np.array(ra.bbox[:2], float) + pad_a
     e, _, q0 = line_frame(cam_a, cam_b, ra, rb)  # q0, nearest b's centroid: the search centre
     s = np.arange(-search, search + 1e-9, p.step_px)
+    if near is not None:
+        s = float((near - q0) @ e) + np.arange(-reach_px, reach_px + 1e-9, p.step_px)
     q = q0[None] + s[:, None] * e[None]
     tl_glob = q - ca_local[None]  # a's mask top-left in b's image coordinates
     lo_x, lo_y = tl_glob.min(0).tolist()
@@ -854,6 +863,12 @@ def refine_match(
                 # pixel far from it: then that side's ends were not an occluder's
                 q = p or AlignParams()
                 pix[k], a = ep, silhouette_agreement(ra, rb, ep, p)
+                reach = (ends or EdgeParams()).align_blend_px
+                if not one_side and reach > 0:
+                    # the alignment's peak near the ends' pixel: a third estimate of the disparity
+                    al, _ = align_pixel(rig[c0], rig[c], ra, rb, p, ep, 2.0 * reach)
+                    if np.linalg.norm(al - ep) < reach:
+                        pix[k] = ep + (al - ep) / 3.0
                 if one_side and np.isfinite(q.edge_max_dev_px):
                     al, a_al = align_pixel(rig[c0], rig[c], ra, rb, p)
                     if (
@@ -949,6 +964,12 @@ class EdgeParams:
             Mean 3D error of the seen blooms, rose_default 0-63: 3.35 -> 3.08 mm, held-out
             seeds 224-287 3.18 -> 2.79 mm, the same blooms found (docs/vision.md). 0 turns it
             off [px].
+        align_blend_px: Where both sides' ends were kept, the silhouette alignment's peak
+            (`align_pixel`) within this of the ends' pixel (searched within twice this) is a
+            third estimate of the disparity: the pixel moves a third of the way to it (the
+            ends' pixel being the mean of the ends' and the centroids' where those agree).
+            Seen error rose_default 0-63 3.08 -> 2.96 mm, 0-287 pooled 3.00 -> 2.89 mm, for
+            ~2 ms a pair (docs/vision.md). 0 turns it off [px].
     """
 
     blur_px: float = 0.7
@@ -973,6 +994,7 @@ class EdgeParams:
     bridge_edge_px: float = 3.0
     bridge_front_px: float = 4.0
     centroid_blend_px: float = 1.0
+    align_blend_px: float = 1.0
 
 
 def _line_profile(
