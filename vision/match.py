@@ -858,9 +858,9 @@ def refine_match(
                 if len(m.cameras) == 2:
                     step = found.step
             if ep is not None and not (p is not None and p.symmetric):
-                # the ends give the disparity (the alignment only measures the agreement there),
-                # unless one side's ends alone gave it and the whole silhouettes agree well at a
-                # pixel far from it: then that side's ends were not an occluder's
+                # the ends give the disparity (the agreement is measured there), unless one
+                # side's ends alone gave it and the whole silhouettes agree well at a pixel far
+                # from it: then that side's ends were not an occluder's
                 q = p or AlignParams()
                 pix[k], a = ep, silhouette_agreement(ra, rb, ep, p)
                 reach = (ends or EdgeParams()).align_blend_px
