@@ -742,15 +742,15 @@ def align_pixel(
         masks (1 = the silhouettes agree; a leaf in front in one view only lowers it).
     """
     p = p or AlignParams()
-    R = max(ra.radius, rb.radius)
-    search = max(2.0, p.search_radius_frac * R)
     pad_a = int(np.ceil(3 * p.blur_px))
     ta = _soft_mask(ra, pad_a, p.blur_px)
     # a's centroid relative to the top-left of its (padded) soft mask
     ca_local = ra.centroid - np.array(ra.bbox[:2], float) + pad_a
     e, _, q0 = line_frame(cam_a, cam_b, ra, rb)  # q0, nearest b's centroid: the search centre
-    s = np.arange(-search, search + 1e-9, p.step_px)
-    if near is not None:
+    if near is None:
+        search = max(2.0, p.search_radius_frac * max(ra.radius, rb.radius))
+        s = np.arange(-search, search + 1e-9, p.step_px)
+    else:
         s = float((near - q0) @ e) + np.arange(-reach_px, reach_px + 1e-9, p.step_px)
     q = q0[None] + s[:, None] * e[None]
     tl_glob = q - ca_local[None]  # a's mask top-left in b's image coordinates
@@ -836,8 +836,11 @@ def refine_match(
 
     Cameras whose region is unknown (-1) keep their pixel. The match's `agreement` becomes the
     lowest silhouette correlation over its cameras. `views` (the rig's images) let the ends'
-    disparity tell an occluder's end from the bloom's own (`silhouette_ends`, with `ends`).
+    disparity tell an occluder's end from the bloom's own (`silhouette_ends`, with `ends`);
+    where both ends' sides were kept, the alignment's peak near them is a third estimate
+    (`EdgeParams.align_blend_px`).
     """
+    ends = ends or EdgeParams()
     c0, r0 = m.cameras[0], m.regions[0]
     if r0 < 0:
         return m
@@ -863,7 +866,7 @@ def refine_match(
                 # from it: then that side's ends were not an occluder's
                 q = p or AlignParams()
                 pix[k], a = ep, silhouette_agreement(ra, rb, ep, p)
-                reach = (ends or EdgeParams()).align_blend_px
+                reach = ends.align_blend_px
                 if not one_side and reach > 0:
                     # the alignment's peak near the ends' pixel: a third estimate of the disparity
                     al, _ = align_pixel(rig[c0], rig[c], ra, rb, p, ep, 2.0 * reach)
